@@ -17,11 +17,11 @@ import time
 
 import numpy as np
 
-from apsim.agents.dqn_policy import DQNPolicy
+from apsim.agents.algorithm import DQNPolicy
 from apsim.agents.presets import PRESETS
 from apsim.envs import T1DVectorEnv
 from apsim.scenario import default_scenario
-from apsim.training.loop import configure_torch, train
+from apsim.agents.loop import configure_torch, train
 
 BUDGET = 100_000
 
@@ -40,9 +40,9 @@ def env_only(steps: int) -> float:
 
 def preset(name: str, steps: int) -> tuple[float, float]:
     """(env steps/s, updates/s) of the training loop for ``steps`` steps."""
-    policy = DQNPolicy(PRESETS[name].config_cls(), default_scenario(), seed=0, total_steps=steps)
+    agent = DQNPolicy(PRESETS[name].config_cls(), default_scenario(), seed=0).learner(steps)
     env = T1DVectorEnv(1, default_scenario())
-    result = train(policy.agent, env, steps, seed=0)
+    result = train(agent, env, steps, seed=0)
     return result.env_steps / result.seconds, result.updates / result.seconds
 
 

@@ -28,16 +28,6 @@ class captured:
         return False
 
 
-@pytest.fixture(autouse=True)
-def isolated(monkeypatch, tmp_path):
-    """Built-in plugins only, no debug tracebacks, and a scratch working directory.
-
-    Autouse in every module that imports it."""
-    monkeypatch.setenv(AUTOLOAD_ENV, "1")
-    monkeypatch.delenv("APSIM_DEBUG", raising=False)
-    monkeypatch.chdir(tmp_path)
-
-
 def run_apsim(*args) -> tuple[int, str, str]:
     """``apsim ARGS`` in-process through :func:`apsim.cli.main`, without entry-point plugins
     and without ``APSIM_DEBUG``: (exit code, stdout, stderr)."""

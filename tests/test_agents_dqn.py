@@ -1,14 +1,18 @@
 """DQNAgent: ε schedule, double-Q targets, acting, target copies and resumable state."""
 
+import copy
 import io
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from apsim.agents.dqn import DQNAgent, beta_schedule, epsilon_schedule
+from apsim.agents.noisy import load_noise_state, noise_state
 from apsim.agents.presets import PRESETS
 from apsim.agents.replay import Transitions
 
@@ -145,25 +149,90 @@ def test_epsilon_greedy_exploration():
 
 
 # ---------------------------------------------------------------- learning step
+def repeated_transition(k, obs_dim=5, action=1, reward=3.0, discount=0.9, seed=0):
+    """k copies of one transition, so that every minibatch is the same whatever is sampled."""
+    rng = np.random.default_rng(seed)
+    obs, next_obs = rng.normal(size=(2, 1, obs_dim)).astype(np.float32)
+    return Transitions(
+        obs=np.repeat(obs, k, axis=0),
+        action=np.full(k, action, np.int64),
+        reward=np.full(k, reward, np.float32),
+        next_obs=np.repeat(next_obs, k, axis=0),
+        discount=np.full(k, discount, np.float32),
+    )
+
+
 @pytest.mark.parametrize("name", list(PRESETS))
-def test_update_returns_a_finite_loss_and_changes_the_weights(name):
+def test_one_update_moves_q_toward_the_td_target(name):
     agent = make_agent(name)
-    agent.observe(random_transitions(64, 5, 3))
-    assert agent.ready
-    before = agent.policy_state_dict()
+    batch = repeated_transition(64)
+    agent.observe(batch)
+    obs, action = torch.from_numpy(batch.obs[:1]), int(batch.action[0])
+    with torch.no_grad():
+        target = agent.td_target(*(torch.from_numpy(x[:1]) for x in (batch.reward, batch.next_obs, batch.discount)))
+    noise = noise_state(agent.online)
+
+    def distance():
+        """|y − Q(s, a)|, or for C51 the cross-entropy to the projected target m."""
+        with torch.no_grad():
+            out = agent.online(obs)[0, action]
+            if agent.config.distributional:
+                return float(-(target[0] * F.log_softmax(out, dim=-1)).sum())
+            return float((target[0] - out).abs())
+
+    before = distance()
     info = agent.update()
-    assert math.isfinite(info["loss"]) and agent.updates == 1
-    assert any(not torch.equal(before[k], v) for k, v in agent.policy_state_dict().items())
-    if agent.config.prioritized:
-        assert "beta" in info
+    load_noise_state(agent.online, noise)  # judge the network the loss saw, not its fresh noise
+    assert distance() < before
+    assert agent.updates == 1
+    expected_loss = before if agent.config.distributional else before**2  # all weights are 1 here
+    assert info["loss"] == pytest.approx(expected_loss, rel=1e-5)
+    if agent.config.prioritized:  # the sampled slots now hold p = |δ| + ε (or the C51 loss), ^α
+        cfg = agent.config
         leaves = agent.buffer.tree[np.arange(64)]
-        assert np.any(leaves != 1.0)  # sampled priorities replaced the initial max
+        updated = (before + cfg.per_eps) ** cfg.per_alpha
+        assert np.all(np.isclose(leaves, updated, rtol=1e-5) | (leaves == 1.0))
+        assert np.any(np.isclose(leaves, updated, rtol=1e-5))
 
 
-def test_huber_loss_option():
-    agent = make_agent("dqn", loss="huber")
-    agent.observe(random_transitions(64, 5, 3))
-    assert math.isfinite(agent.update()["loss"])
+def test_prioritized_loss_is_weighted_by_the_importance_weights():
+    agent = make_agent("per")
+    batch = repeated_transition(64)  # equal losses, unequal priorities
+    agent.observe(batch)
+    agent.buffer.update_priorities(np.arange(64), np.linspace(0.1, 5.0, 64))
+    obs, action = torch.from_numpy(batch.obs[:1]), int(batch.action[0])
+    with torch.no_grad():
+        target = agent.td_target(*(torch.from_numpy(x[:1]) for x in (batch.reward, batch.next_obs, batch.discount)))
+        error = float(target[0] - agent.online(obs)[0, action])
+    rng_state = copy.deepcopy(agent.rng.bit_generator.state)
+    _, _, weights = agent.buffer.sample(agent.config.batch_size, agent.beta)
+    agent.rng.bit_generator.state = rng_state  # the update draws this same minibatch
+    assert weights.min() < 0.5
+    assert agent.update()["loss"] == pytest.approx(weights.mean() * error**2, rel=1e-5)
+
+
+@pytest.mark.parametrize("loss, error", [("mse", 3.0), ("huber", 3.0), ("huber", -2.0), ("huber", 0.5)])
+def test_loss_option_sets_the_gradient_of_the_td_error(loss, error):
+    """∂L/∂Q(s, a) = 2(Q − y) for MSE; for Huber (δ = 1) clip(Q − y, −1, 1), so the
+    gradient of a TD error beyond δ is the MSE one scaled down by 2|y − Q|."""
+    agent = make_agent("dqn", loss=loss, grad_clip_norm=None)
+    batch = repeated_transition(64, discount=0.0)  # terminal: y = r
+    obs, action = torch.from_numpy(batch.obs[:1]), int(batch.action[0])
+    net = copy.deepcopy(agent.online)
+    q = net(obs)[0, action]
+    q.backward()
+    grad_q = [p.grad.clone() for p in net.parameters()]  # ∇_θ Q(s, a)
+    agent.observe(replace(batch, reward=np.full(64, float(q.detach()) + error, np.float32)))  # y − Q = error
+
+    info = agent.update()
+    slope = 2 * -error if loss == "mse" else float(np.clip(-error, -1.0, 1.0))
+    for param, grad in zip(agent.online.parameters(), grad_q, strict=True):
+        torch.testing.assert_close(param.grad, slope * grad)
+    if loss == "mse":
+        expected = error**2
+    else:
+        expected = 0.5 * error**2 if abs(error) <= 1 else abs(error) - 0.5
+    assert info["loss"] == pytest.approx(expected, rel=1e-5)
 
 
 def test_learning_starts_after_one_batch_by_default():

@@ -10,7 +10,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from apsim.agents.networks import QNetwork
-from apsim.agents.noisy import NoisyLinear, load_noise_state, noise_state, scale_noise
+from apsim.agents.noisy import NoisyLinear, load_noise_state, noise_state, noisy_layers, reset_noise, scale_noise
 from apsim.agents.presets import PRESETS
 
 
@@ -50,7 +50,7 @@ def test_eval_mode_is_deterministic_and_uses_mean_weights():
     layer = NoisyLinear(5, 3, generator=gen()).eval()
     x = torch.randn(4, 5, generator=gen(1))
     y = layer(x)
-    layer.reset_noise(gen(2))
+    reset_noise(layer, gen(2))
     torch.testing.assert_close(layer(x), y)
     torch.testing.assert_close(y, F.linear(x, layer.weight_mu, layer.bias_mu))
 
@@ -62,8 +62,25 @@ def test_train_mode_uses_factorised_noise_and_changes_after_reset_noise():
     torch.testing.assert_close(layer(x), y1)  # fixed between resets
     weight = layer.weight_mu + layer.weight_sigma * torch.outer(layer.eps_out, layer.eps_in)
     torch.testing.assert_close(y1, F.linear(x, weight, layer.bias_mu + layer.bias_sigma * layer.eps_out))
-    layer.reset_noise(gen(3))
+    reset_noise(layer, gen(3))
     assert not torch.allclose(layer(x), y1)
+
+
+def test_a_new_layer_draws_its_first_noise_after_its_weights():
+    layer = NoisyLinear(5, 3, generator=gen(4))
+    g = gen(4)
+    torch.empty(3, 5).uniform_(generator=g)  # μ_w, then μ_b
+    torch.empty(3).uniform_(generator=g)
+    expected = scale_noise(torch.randn(5 + 3, generator=g))  # then p + q normals, as reset_noise
+    torch.testing.assert_close(torch.cat(noise_state(layer)), expected, rtol=0, atol=0)
+
+
+def test_network_noise_is_one_draw_split_in_layer_order():
+    net = QNetwork(4, 2, PRESETS["noisy"].make_config(hidden_size=8, hidden_layers=2), generator=gen())
+    layers = noisy_layers(net)
+    net.reset_noise(gen(6))
+    z = scale_noise(torch.randn(sum(layer.in_features + layer.out_features for layer in layers), generator=gen(6)))
+    torch.testing.assert_close(torch.cat(noise_state(net)), z, rtol=0, atol=0)
 
 
 def test_noise_state_round_trip():

@@ -35,12 +35,27 @@ def test_ring_buffer_overwrites_oldest_first():
 def test_uniform_sample_is_consistent_and_in_range():
     buf = ReplayBuffer(100, 2, np.random.default_rng(0))
     buf.add(make_batch(10))
-    idx, batch = buf.sample(64)
+    idx, batch, _ = buf.sample(64)
     assert idx.min() >= 0 and idx.max() < 10
     np.testing.assert_array_equal(batch.reward, idx.astype(np.float32))
     np.testing.assert_array_equal(batch.obs[:, 0], batch.reward)
     np.testing.assert_array_equal(batch.next_obs[:, 0], batch.reward + 0.5)
     assert batch.action.dtype == np.int64 and batch.obs.dtype == np.float32
+
+
+def test_uniform_batch_has_the_prioritized_shape_with_weights_of_one():
+    buf = ReplayBuffer(100, 2, np.random.default_rng(0))
+    buf.add(make_batch(10))
+    for beta in (0.4, 1.0):
+        _, _, weights = buf.sample(16, beta)
+        assert weights.dtype == np.float32 and weights.shape == (16,)
+        np.testing.assert_array_equal(weights, np.ones(16, np.float32))
+    # the same draws as a buffer that is never told about priorities
+    twin = ReplayBuffer(100, 2, np.random.default_rng(7))
+    twin.add(make_batch(10))
+    buf.rng = np.random.default_rng(7)
+    buf.update_priorities(np.arange(10), np.arange(10.0))
+    np.testing.assert_array_equal(buf.sample(32)[0], twin.sample(32)[0])
 
 
 def test_empty_buffer_cannot_be_sampled():

@@ -1,4 +1,4 @@
-"""Tests of apsim.artifacts: atomic writes, output directories and checkpoints (SPEC §7).
+"""Tests of apsim.artifacts: atomic writes and checkpoints (SPEC §7).
 
 An interrupted write must leave the previous file (or none) and no temporary file behind;
 checkpoints round-trip numpy state as tensors and load with ``weights_only=True`` only.
@@ -18,7 +18,6 @@ import torch
 
 from apsim.artifacts.checkpoint import load_checkpoint, save_checkpoint, to_safe_tree
 from apsim.artifacts.io import atomic_write, read_csv, write_columns_csv, write_csv, write_json, write_text
-from apsim.artifacts.rundir import package_versions, prepare_out_dir
 from apsim.errors import InputError
 
 
@@ -131,41 +130,6 @@ def test_write_columns_csv(tmp_path):
         tmp_path / "bg.csv", {"minute": np.arange(3), "bg": np.array([100.0, 101.5, 99.25])}, {"minute": "%d", "bg": "%.2f"}
     )
     assert target.read_text() == "minute,bg\n0,100.00\n1,101.50\n2,99.25\n"
-
-
-# --------------------------------------------------------------------------- output directories
-
-
-def test_prepare_out_dir_creates_missing_and_accepts_empty(tmp_path):
-    assert prepare_out_dir(tmp_path / "a" / "b").is_dir()
-    (tmp_path / "empty").mkdir()
-    assert prepare_out_dir(tmp_path / "empty") == tmp_path / "empty"
-
-
-def test_prepare_out_dir_refuses_non_empty(tmp_path):
-    (tmp_path / "run").mkdir()
-    (tmp_path / "run" / "old.csv").write_text("keep")
-    with pytest.raises(InputError) as err:
-        prepare_out_dir(tmp_path / "run")
-    assert err.value.exit_code == 2
-    assert "not empty" in str(err.value)
-    assert (tmp_path / "run" / "old.csv").read_text() == "keep"
-    assert prepare_out_dir(tmp_path / "run", overwrite=True) == tmp_path / "run"
-    assert prepare_out_dir(tmp_path / "run", resume=True) == tmp_path / "run"
-    assert (tmp_path / "run" / "old.csv").read_text() == "keep"  # nothing is deleted
-
-
-def test_prepare_out_dir_refuses_a_file(tmp_path):
-    (tmp_path / "file").write_text("x")
-    with pytest.raises(InputError, match="not a directory"):
-        prepare_out_dir(tmp_path / "file", overwrite=True)
-
-
-def test_package_versions_include_core_packages_and_plugins():
-    versions = package_versions({"apsim-pid": "9.9"})
-    assert {"python", "apsim", "numpy", "torch", "gymnasium"} <= set(versions)
-    assert versions["torch"] != "not installed"
-    assert versions["apsim-pid"] == "9.9"
 
 
 # --------------------------------------------------------------------------- checkpoints

@@ -32,9 +32,9 @@ import apsim.cli.train as cli_train
 from apsim.cli import build_app, main
 from apsim.plugins import AUTOLOAD_ENV, collect_algorithms, hookimpl, make_plugin_manager
 from apsim.scenario import load_scenario
-from apsim.training.loop import configure_torch
-from apsim.training.run import train_run
-from helpers import captured, isolated  # noqa: F401  (isolated: autouse fixture)
+from apsim.agents.loop import configure_torch
+from apsim.runs.train import train_group, train_run
+from helpers import captured
 
 PRESETS = ("dqn", "ddqn", "dueling", "dueling-ddqn", "per", "noisy", "categorical", "rainbow")
 BG_HEADER = "episode,minute,bg_mgdl,basal_mU_min,bolus_mU,carbs_g,cgm_mgdl"
@@ -388,7 +388,7 @@ def test_evaluate_usage_errors(capsys, tmp_path, args, fragment):
         (None, "config.json: missing"),
         (b"\xff\xfe\x00junk{", "config.json: unreadable"),
         (b"{not json", "config.json: unreadable"),
-        (b"[1, 2, 3]", "not an apsim run configuration"),
+        (b"[1, 2, 3]", "not an apsim run record"),
         (b"[" * 100_000, "config.json: unreadable"),
         (b'{"algo": ' + b"9" * 5000 + b"}", "config.json: unreadable"),
     ],
@@ -553,15 +553,18 @@ def test_train_writes_the_run_directory(trained_run):
     run, result = trained_run
     assert "Traceback" not in result.stderr
     assert result.stdout.strip() == "run"  # stdout: the run directory only
-    assert sorted(p.name for p in run.iterdir()) == ["config.json", "learning_curve.csv", "learning_curve.png", "model.pt"]
+    assert sorted(p.name for p in run.iterdir()) == [
+        "config.json", "learning_curve.csv", "learning_curve.png", "model.pt", "timing.json"]
     assert (run / "learning_curve.png").read_bytes()[:8] == PNG_MAGIC
+    assert set(json.loads((run / "timing.json").read_text())) == {"train_seconds", "group_size"}
 
     config = json.loads((run / "config.json").read_text())
     spec = collect_algorithms(make_plugin_manager(autoload=False)).get("dqn")
     assert set(config["algo_config"]) == set(spec.config.model_fields)
     assert config["algo_config"] == spec.make_config().model_dump(mode="json")
     assert config["algo"] == "dqn" and config["seed"] == 3 and config["steps"] == 300
-    assert config["status"] == "complete"
+    assert config["status"] == "complete" and config["record_version"] == 2
+    assert "train_seconds" not in config  # timings vary; the record must not
     assert config["scenario"]["name"] == "thesis"
     assert config["versions"]["apsim"] == apsim.__version__
     assert config["versions"]["torch"] == torch.__version__
@@ -638,10 +641,10 @@ def test_resumed_training_equals_uninterrupted_training(capsys, tmp_path, monkey
     outcomes = []
 
     def spy(*args, **kwargs):
-        outcomes.append(train_run(*args, **kwargs))
-        return outcomes[-1]
+        outcomes.extend(train_group(*args, **kwargs))
+        return outcomes
 
-    monkeypatch.setattr(cli_train, "train_run", spy)
+    monkeypatch.setattr(cli_train, "train_group", spy)
     code, out, err = run_main(capsys, "train", *common, "--out", "B", "--resume")
     assert code == 0, err
     assert outcomes[0].resumed_from >= 100  # it continued from the checkpoint, not from scratch

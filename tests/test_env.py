@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import apsim  # noqa: F401  (registers apsim/T1D-v0)
-from apsim.envs import ENV_ID, REWARDS, RewardRegistry, T1DEnv, T1DVectorEnv
+from apsim.envs import ENV_ID, RewardRegistry, T1DEnv, T1DVectorEnv, builtin_rewards
 from apsim.envs.rewards import gaussian_reward, magni_risk
 from apsim.errors import InputError
 from apsim.scenario import default_scenario
@@ -199,7 +199,7 @@ def test_risk_reward_by_name():
     assert reward == pytest.approx(-float(magni_risk(np.array(108.0))), rel=1e-6)
     assert reward == pytest.approx(-10.0 * (3.5506 * (np.log(108.0) ** 0.8353 - 3.7932)) ** 2, rel=1e-6)
     assert reward < 0.0
-    assert {"gaussian", "risk"} <= set(REWARDS.names())
+    assert builtin_rewards().names() == ["gaussian", "risk"]
 
 
 def test_unknown_reward_lists_the_known_ones():
@@ -218,7 +218,7 @@ def test_custom_reward_from_a_fresh_registry():
 
     registry = RewardRegistry()
     registry.register("bonus", steady_bonus, "test reward", package="tests")
-    assert registry.names() == ["bonus"] and "bonus" in registry and "bonus" not in REWARDS
+    assert registry.names() == ["bonus"] and "bonus" in registry and "bonus" not in builtin_rewards()
     with pytest.raises(ValueError):
         registry.register("bonus", steady_bonus)
 

@@ -22,14 +22,14 @@ import yaml
 from pydantic import BaseModel, ConfigDict
 from typer.testing import CliRunner
 
-import apsim.training.evaluate_run as evaluate_run_module
-import apsim.training.run as training_run
+import apsim.runs.evaluation as evaluate_run_module
+import apsim.runs.train as training_run
 from apsim.cli import build_app
 from apsim.errors import InputError
 from apsim.experiments import load_experiment
 from apsim.experiments.runner import plan_jobs, run_experiment
 from apsim.plugins import collect_algorithms, hookimpl, make_plugin_manager
-from helpers import isolated, read_rows, run_apsim  # noqa: F401  (isolated: autouse fixture)
+from helpers import read_rows, run_apsim
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 PRESETS = ["dqn", "ddqn", "dueling", "dueling-ddqn", "per", "noisy", "categorical", "rainbow"]
@@ -38,7 +38,7 @@ STEPS, EPISODES = 200, 2
 TINY = ("--set", f"steps={STEPS}", "--set", f"evaluation.episodes={EPISODES}")
 EVAL_FILES = ["bg.csv", "config.json", "episodes.csv", "mean_bg.png", "summary.csv", "test_episode.png"]
 REPORT_FILES = ["agp.png", "comparison.csv", "comparison.md", "index.md", "learning_curves.png",
-                "mean_bg_grid.png", "paired.csv"]
+                "mean_bg_grid.png", "paired.csv", "report.json"]
 
 
 # --------------------------------------------------------------------------- helpers
@@ -94,9 +94,12 @@ def test_experiment1_file_is_spec_experiment_1(tmp_path):
     assert experiment.reuse is None
 
     jobs = plan_jobs(experiment, scenario, collect_algorithms(make_plugin_manager(autoload=False)), tmp_path)
-    assert len(jobs) == 8 * 3 + 1  # basal does not learn: evaluated once
-    assert [j.label for j in jobs if not j.learning] == ["basal-seed0"]
-    assert all(j.train_dir == tmp_path / "train" / j.label for j in jobs if j.learning)
+    assert len(jobs) == 8 + 1  # one job per algorithm: its seeds train together
+    assert [j.label for j in jobs if not j.learning] == ["basal-seed0"]  # basal does not learn: evaluated once
+    assert all(len(j.runs) == 3 for j in jobs if j.learning)
+    runs = [r for j in jobs for r in j.runs]
+    assert len(runs) == 8 * 3 + 1
+    assert all(r.train_dir == tmp_path / "train" / r.label for r in runs if r.learning)
 
 
 def test_experiment2_file_has_five_actions_and_batch_512(tmp_path):
@@ -242,7 +245,8 @@ def test_experiment_writes_trainings_evaluations_and_report(finished):
 
     record = json.loads((finished / "experiment.json").read_text())
     assert record["experiment"]["steps"] == STEPS and record["experiment"]["evaluation"]["episodes"] == EPISODES
-    assert [(j["algo"], j["seed"]) for j in record["jobs"]] == [("basal", 0), ("dqn", 0)]
+    assert [(j["algo"], j["seed"]) for j in record["runs"]] == [("basal", 0), ("dqn", 0)]
+    assert record["jobs"] == [{"algo": "basal", "seeds": [0]}, {"algo": "dqn", "seeds": [0]}]
 
 
 def test_rerun_skips_finished_work(finished, monkeypatch):
@@ -251,7 +255,7 @@ def test_rerun_skips_finished_work(finished, monkeypatch):
     model, curve = run / "model.pt", run / "learning_curve.csv"
     summary = finished / "eval" / "dqn-seed0-skip0" / "summary.csv"
     before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (model, curve, summary)}
-    monkeypatch.setattr(training_run, "train_run", fail_if_called("train_run"))
+    monkeypatch.setattr(training_run, "train_group", fail_if_called("train_group"))
     monkeypatch.setattr(evaluate_run_module, "evaluate_policy", fail_if_called("evaluate_policy"))
 
     started = time.perf_counter()
@@ -267,7 +271,7 @@ def test_changed_evaluation_budget_is_reevaluated_not_reused(finished, tmp_path,
     shutil.copytree(finished, out)
     model = out / "train" / "dqn-seed0" / "model.pt"
     before = model.stat().st_mtime_ns
-    monkeypatch.setattr(training_run, "train_run", fail_if_called("train_run"))
+    monkeypatch.setattr(training_run, "train_group", fail_if_called("train_group"))
     code, _, err = run_apsim("experiment", finished.parent / "files" / "experiment1.yaml", "--set", f"steps={STEPS}",
                          "--set", "evaluation.episodes=3", "--out", out)
     assert code == 0, err
@@ -283,13 +287,16 @@ def test_interrupted_training_resumes_to_the_same_result(finished, tmp_path, mon
     path = write_experiment(tmp_path / "files")
     experiment, scenario = load_experiment(path, {"steps": STEPS, "evaluation.episodes": EPISODES})
     registry = collect_algorithms(make_plugin_manager(autoload=False))
-    [job] = [j for j in plan_jobs(experiment, scenario, registry, tmp_path / "out") if j.learning]
+    [job] = [r for j in plan_jobs(experiment, scenario, registry, tmp_path / "out") if j.learning for r in j.runs]
     spec = registry.get("dqn")
 
     def interrupt(steps, episodes, recent):
         if steps >= 50:
             raise KeyboardInterrupt
 
+    (tmp_path / "out").mkdir()  # what the interrupted experiment wrote before its jobs
+    (tmp_path / "out" / "experiment.json").write_text(
+        json.dumps({"command": "experiment", "experiment": experiment.model_dump(mode="json")}))
     with pytest.raises(KeyboardInterrupt):
         training_run.train_run(spec, spec.config.model_validate(job.config), scenario, steps=STEPS, seed=0,
                                out=job.train_dir, checkpoint_every=50, progress=interrupt)
@@ -301,13 +308,13 @@ def test_interrupted_training_resumes_to_the_same_result(finished, tmp_path, mon
     assert 0 < len(partial) < len(read_rows(finished / "train" / "dqn-seed0" / "learning_curve.csv"))
 
     outcomes = []
-    real_train_run = training_run.train_run
+    real_train_group = training_run.train_group
 
     def spy(*args, **kwargs):
-        outcomes.append(real_train_run(*args, **kwargs))
-        return outcomes[-1]
+        outcomes.extend(real_train_group(*args, **kwargs))
+        return outcomes
 
-    monkeypatch.setattr(training_run, "train_run", spy)
+    monkeypatch.setattr(training_run, "train_group", spy)
     code, _, err = run_apsim("experiment", path, *TINY, "--out", tmp_path / "out")
     assert code == 0, err
     [outcome] = outcomes
@@ -366,8 +373,7 @@ def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     experiment, scenario = load_experiment(path, {"steps": STEPS, "evaluation.episodes": EPISODES})
     outcomes = run_experiment(experiment, scenario, collect_algorithms(pm), tmp_path / "direct",
                               plugin_versions={"fake-package": "9.9.9"})
-    assert [(o.job.label, o.ok) for o in outcomes] == [("broken-seed0", False), ("broken-seed1", False),
-                                                       ("basal-seed0", True)]
+    assert [(o.job.label, o.ok) for o in outcomes] == [("broken-seeds0,1", False), ("basal-seed0", True)]
     assert "the broken plugin cannot build a policy" in outcomes[0].message
     basal = tmp_path / "direct" / "eval" / "basal-seed0-skip0"
     assert sorted(p.name for p in basal.iterdir()) == EVAL_FILES
@@ -378,9 +384,8 @@ def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path):
     assert result.exit_code == 1, result.output
     assert "Traceback" not in result.stderr
     failures = [line for line in result.stderr.splitlines() if line.startswith("error:")]
-    assert len(failures) == 2
-    assert failures[0].startswith("error: broken-seed0 failed: ")
-    assert failures[1].startswith("error: broken-seed1 failed: ")
+    assert len(failures) == 1  # one job: the algorithm's two seeds
+    assert failures[0].startswith("error: broken-seeds0,1 failed: ")
     assert all("the broken plugin cannot build a policy" in line for line in failures)
     assert (tmp_path / "cli" / "eval" / "basal-seed0-skip0" / "summary.csv").is_file()
     assert (tmp_path / "cli" / "report" / "comparison.csv").is_file()
@@ -405,13 +410,13 @@ def test_two_workers_give_the_same_results_as_one(finished, tmp_path):
 def test_experiment3_reuses_experiment1_trainings(finished, monkeypatch):
     parent = finished.parent
     path = write_experiment(parent / "files3", name="experiment3")
-    monkeypatch.setattr(training_run, "train_run", fail_if_called("train_run"))
+    monkeypatch.setattr(training_run, "train_group", fail_if_called("train_group"))
     code, _, err = run_apsim("experiment", path, *TINY, "--out", parent / "experiment3")
     assert code == 0, err
     three = parent / "experiment3"
     assert not (three / "train" / "dqn-seed0" / "model.pt").exists()
     record = json.loads((three / "experiment.json").read_text())
-    [dqn_job] = [j for j in record["jobs"] if j["algo"] == "dqn"]
+    [dqn_job] = [j for j in record["runs"] if j["algo"] == "dqn"]
     assert dqn_job["reused"] is True and Path(dqn_job["train_dir"]) == finished / "train" / "dqn-seed0"
 
     assert sorted(p.name for p in (three / "eval").iterdir()) == [

@@ -1,11 +1,14 @@
 """Every registered learning algorithm, through the public plugin contract only.
 
-The algorithms come from the plugin registry (built-ins and any installed plugin), so a new
-learning plugin is covered here automatically:
+The algorithms come from a plugin manager with entry-point autoloading off: the built-ins,
+registered through the same hook as third-party plugins, and never an installed plugin, so
+what is installed cannot change this suite. For each of them:
 
 - it learns the optimal action of a contextual bandit that looks like the T1D environment
   (34-value observations, the scenario's discrete actions), driven through
-  ``TrainablePolicy.learn(session)`` and judged through ``Policy.act`` in mU/min;
+  ``TrainablePolicy.learn(session)`` and judged through ``Policy.act`` in mU/min (a
+  contract check kept cheap with small networks; learning with bootstrapping is tested on
+  a chain with known values in ``test_learning_chain.py``);
 - ``apsim train`` runs it for a few hundred steps on the real environment and
   ``apsim evaluate --run`` evaluates the result.
 """
@@ -17,24 +20,26 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-from apsim.cli import main
+from apsim.agents.loop import configure_torch
+from apsim.agents.presets import PRESETS
 from apsim.plugins import collect_algorithms, make_plugin_manager
 from apsim.policy import Patients, TrainingSession
 from apsim.scenario import default_scenario
 from apsim.sim import PatientParameters, optimal_basal
-from apsim.training.loop import configure_torch
+from helpers import run_apsim
 
-REGISTRY = collect_algorithms(make_plugin_manager())
+REGISTRY = collect_algorithms(make_plugin_manager(autoload=False))
 LEARNING = [spec.name for spec in REGISTRY.specs() if spec.kind == "learning"]
 SCENARIO = default_scenario()
 N_ACTIONS = len(SCENARIO.control.actions)
 OBS_DIM = SCENARIO.control.bg_history_min + SCENARIO.control.action_history
 B_STAR = float(optimal_basal(PatientParameters.from_weights(SCENARIO.patient.weight_kg))[0])
 
-#: Settings that make a DQN-family agent learn a bandit in a couple of thousand steps; only
-#: the ones a plugin's config actually has are applied.
+#: Settings that make a DQN-family agent learn the bandit in a few hundred steps; only the
+#: ones an algorithm's config actually has are applied.
 FAST = {"batch_size": 32, "buffer_size": 2000, "learning_starts": 64, "target_update_interval": 20,
-        "eps_decay": 200, "lr": 3e-3}
+        "eps_decay": 200, "lr": 3e-3, "hidden_size": 32, "hidden_layers": 2}
+STEPS = 600
 #: A C51 support matched to the bandit's returns in [−1, 1] (the T1D support is [−100, 60]).
 BANDIT_SUPPORT = {"v_min": -2.0, "v_max": 2.0}
 
@@ -76,6 +81,11 @@ def one_thread():
     configure_torch(1)
 
 
+def test_the_suite_covers_the_built_in_algorithms_only():
+    assert LEARNING == list(PRESETS)
+    assert {REGISTRY.get(name).package for name in LEARNING} == {"apsim"}
+
+
 @pytest.mark.parametrize("name", LEARNING)
 def test_every_learning_algorithm_learns_a_glucose_bandit_through_the_contract(name):
     spec = REGISTRY.get(name)
@@ -83,7 +93,7 @@ def test_every_learning_algorithm_learns_a_glucose_bandit_through_the_contract(n
     curve = []
     session = TrainingSession(
         scenario=SCENARIO,
-        total_steps=2000,
+        total_steps=STEPS,
         seed=0,
         make_env=lambda num_envs=1, action_mode="discrete": gym.vector.SyncVectorEnv(
             [GlucoseBandit] * 4, autoreset_mode=AutoresetMode.SAME_STEP
@@ -93,7 +103,7 @@ def test_every_learning_algorithm_learns_a_glucose_bandit_through_the_contract(n
         checkpoint_every=None,
     )
     policy.learn(session)
-    assert len(curve) >= 1900  # one-step episodes, all recorded
+    assert len(curve) == STEPS  # one-step episodes, all recorded
 
     b_star = np.full(N_ACTIONS, B_STAR)
     params = PatientParameters.from_weights(np.full(N_ACTIONS, SCENARIO.patient.weight_kg))
@@ -104,13 +114,11 @@ def test_every_learning_algorithm_learns_a_glucose_bandit_through_the_contract(n
 
 
 @pytest.mark.parametrize("name", LEARNING)
-def test_cli_smoke_run_of_every_learning_algorithm(name, tmp_path, capsys):
+def test_cli_smoke_run_of_every_learning_algorithm(name, tmp_path):
     run = tmp_path / name
-    with pytest.raises(SystemExit) as exit_train:
-        main(["train", "--algo", name, "--steps", "200", "--out", str(run), "--checkpoint-every", "100"])
-    assert exit_train.value.code == 0, capsys.readouterr().err
+    code, _, err = run_apsim("train", "--algo", name, "--steps", "200", "--out", run, "--checkpoint-every", "100")
+    assert code == 0, err
     assert {"config.json", "model.pt", "learning_curve.csv", "learning_curve.png"} <= {p.name for p in run.iterdir()}
-    with pytest.raises(SystemExit) as exit_eval:
-        main(["evaluate", "--run", str(run), "--episodes", "2", "--json"])
-    assert exit_eval.value.code == 0, capsys.readouterr().err
+    code, _, err = run_apsim("evaluate", "--run", run, "--episodes", "2", "--json")
+    assert code == 0, err
     assert (run / "eval-seed1000" / "summary.csv").is_file()

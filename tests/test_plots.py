@@ -1,28 +1,25 @@
-"""Tests for apsim.artifacts.plots: PNGs are written atomically and the smoother is exact."""
+"""Tests for apsim.artifacts.plots: what each figure plots, the smoother, and atomic PNGs.
+
+The ``draw_*`` functions return the matplotlib ``Figure`` unsaved, so the tests read the
+plotted data back from its artists: line data, the vertices of ``fill_between`` bands,
+axis limits, labels, titles, legend entries and texts.
+"""
 
 from __future__ import annotations
 
+import io
 import subprocess
 import sys
-from pathlib import Path
 
 import matplotlib.figure
-import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose, assert_array_equal
 
 from apsim.artifacts import plots
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 N_MINUTES = 2160
-
-
-def assert_png(path: Path, written: Path) -> None:
-    assert written == path
-    assert path.is_file()
-    assert path.read_bytes()[:8] == PNG_SIGNATURE
-    assert not list(path.parent.glob("*.tmp"))
-    assert plt.get_fignums() == []
 
 
 def synthetic_bg(rng: np.random.Generator, n_episodes: int, n_minutes: int = N_MINUTES):
@@ -50,18 +47,55 @@ def rng():
     return np.random.default_rng(0)
 
 
+# ----------------------------------------------------------------------------- reading figures
+
+
+def line(ax, label: str):
+    """The one line of ``ax`` with legend label ``label``."""
+    [found] = [ln for ln in ax.lines if ln.get_label() == label]
+    return found
+
+
+def labelled(ax) -> list[str]:
+    return [ln.get_label() for ln in ax.lines if not ln.get_label().startswith("_")]
+
+
+def guide_levels(ax) -> list[float]:
+    """The y values of the horizontal lines across the whole axes (``axhline``)."""
+    return sorted(float(ln.get_ydata()[0]) for ln in ax.lines
+                  if list(ln.get_xdata()) == [0, 1] and ln.get_ydata()[0] == ln.get_ydata()[1])
+
+
+def band(collection) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, lower, upper) of a ``fill_between`` band, read from its polygon's vertices."""
+    vertices = collection.get_paths()[0].vertices
+    x = np.unique(vertices[:, 0])
+    lower = np.array([vertices[vertices[:, 0] == v, 1].min() for v in x])
+    upper = np.array([vertices[vertices[:, 0] == v, 1].max() for v in x])
+    return x, lower, upper
+
+
+def legend_texts(ax) -> list[str]:
+    legend = ax.get_legend()
+    return [] if legend is None else [t.get_text() for t in legend.get_texts()]
+
+
+def texts(ax) -> list[str]:
+    return [t.get_text() for t in ax.texts]
+
+
 # ----------------------------------------------------------------------------- smoother
 
 
 def test_moving_average_hand_computed():
     x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
-    np.testing.assert_allclose(plots.moving_average(x, 3), [1.0, 1.5, 2.0, 3.0, 4.0, 5.0])
-    np.testing.assert_allclose(plots.moving_average(x, 1), x)
-    np.testing.assert_allclose(plots.moving_average([4.0, 0.0, 2.0], 2), [4.0, 2.0, 1.0])
+    assert_allclose(plots.moving_average(x, 3), [1.0, 1.5, 2.0, 3.0, 4.0, 5.0])
+    assert_allclose(plots.moving_average(x, 1), x)
+    assert_allclose(plots.moving_average([4.0, 0.0, 2.0], 2), [4.0, 2.0, 1.0])
 
 
 def test_moving_average_window_longer_than_input_is_expanding_mean():
-    np.testing.assert_allclose(plots.moving_average([2.0, 4.0, 9.0], 10), [2.0, 3.0, 5.0])
+    assert_allclose(plots.moving_average([2.0, 4.0, 9.0], 10), [2.0, 3.0, 5.0])
 
 
 def test_moving_average_keeps_length_and_handles_empty():
@@ -72,7 +106,7 @@ def test_moving_average_keeps_length_and_handles_empty():
 def test_moving_average_nan_stays_local():
     out = plots.moving_average([1.0, np.nan, 3.0, 5.0, 7.0], 2)
     assert np.isnan(out[1]) and np.isnan(out[2])
-    np.testing.assert_allclose(out[[0, 3, 4]], [1.0, 4.0, 6.0])
+    assert_allclose(out[[0, 3, 4]], [1.0, 4.0, 6.0])
 
 
 @pytest.mark.parametrize("window", [0, -3])
@@ -88,89 +122,267 @@ def test_moving_average_rejects_float_window_and_2d_input():
         plots.moving_average(np.ones((2, 2)), 2)
 
 
-# ----------------------------------------------------------------------------- figures
+# ----------------------------------------------------------------------------- test episode
 
 
-def test_plot_test_episode(tmp_path):
+def test_test_episode_glucose_panel():
     minutes, bg, basal, carbs, bolus = synthetic_episode()
-    cgm = bg + 5.0
-    path = tmp_path / "test_episode.png"
-    written = plots.plot_test_episode(path, minutes, bg, basal, carbs, "Test episode",
-                                      cgm=cgm, bolus=bolus)
-    assert_png(path, written)
+    figure = plots.draw_test_episode(minutes, bg, basal, carbs, "Test episode", cgm=bg + 5.0, bolus=bolus)
+    ax_bg, ax_ins = figure.axes
+    hours = minutes / 60.0
+    assert ax_bg.get_title() == "Test episode"
+    assert ax_bg.get_ylabel() == "glucose (mg/dL)"
+    assert_allclose(line(ax_bg, "plasma BG").get_xydata(), np.column_stack([hours, bg]))
+    assert_allclose(line(ax_bg, "CGM").get_ydata(), bg + 5.0)
+    meals = np.flatnonzero(carbs)
+    assert_allclose(line(ax_bg, "meal").get_xydata(), np.column_stack([hours[meals], bg[meals]]))
+    assert texts(ax_bg) == ["45 g", "70 g", "60 g"]
+    assert guide_levels(ax_bg) == [70.0, 180.0]
+    [span] = ax_bg.patches  # the shaded target range
+    assert (span.get_y(), span.get_y() + span.get_height()) == (70.0, 180.0)
+    assert legend_texts(ax_bg) == ["70 mg/dL", "180 mg/dL", "plasma BG", "CGM", "meal"]
 
 
-def test_plot_test_episode_minimal_inputs_and_str_path(tmp_path):
-    minutes, bg, basal, _, _ = synthetic_episode(300)
-    path = tmp_path / "nested" / "episode.png"
-    written = plots.plot_test_episode(str(path), minutes, bg, basal, np.zeros(300), "t")
-    assert_png(path, written)
+def test_test_episode_insulin_panel():
+    minutes, bg, basal, carbs, bolus = synthetic_episode()
+    figure = plots.draw_test_episode(minutes, bg, basal, carbs, "t", bolus=bolus)
+    _, ax_ins = figure.axes
+    hours = minutes / 60.0
+    step = line(ax_ins, "basal")
+    assert step.get_drawstyle() == "steps-post"
+    # The last rate is held for one more minute, so the step line ends at the last minute + 1.
+    assert_allclose(step.get_xdata(), np.append(hours, hours[-1] + 1 / 60))
+    assert_allclose(step.get_ydata(), np.append(basal, basal[-1]))
+    given = np.flatnonzero(bolus)
+    assert_allclose(line(ax_ins, "bolus").get_xdata(), hours[given])
+    assert texts(ax_ins) == ["4.5 U", "7.0 U"]  # mU shown in U
+    assert ax_ins.get_ylim() == pytest.approx((0.0, 12.0 * 1.35))
+    assert ax_ins.get_xlim() == pytest.approx((0.0, hours[-1] + 1 / 60))
+    assert (ax_ins.get_xlabel(), ax_ins.get_ylabel()) == ("time (h)", "basal rate (mU/min)")
+    assert legend_texts(ax_ins) == ["basal", "bolus"]
 
 
-def test_plot_mean_bg(tmp_path, rng):
-    bg = synthetic_bg(rng, 5)
-    path = tmp_path / "mean_bg.png"
-    assert_png(path, plots.plot_mean_bg(path, np.arange(N_MINUTES), bg, "Mean BG"))
+def test_test_episode_without_cgm_bolus_meals_or_insulin():
+    minutes, bg, _, _, _ = synthetic_episode(300)
+    figure = plots.draw_test_episode(minutes, bg, np.zeros(300), np.zeros(300), "t")
+    ax_bg, ax_ins = figure.axes
+    assert labelled(ax_bg) == ["70 mg/dL", "180 mg/dL", "plasma BG"]
+    assert texts(ax_bg) == [] and texts(ax_ins) == []
+    assert labelled(ax_ins) == ["basal"]
+    assert ax_ins.get_legend() is None
+    assert ax_ins.get_ylim() == pytest.approx((0.0, 1.35))  # no insulin: a unit axis
 
 
-def test_plot_mean_bg_single_episode(tmp_path, rng):
+def test_test_episode_rejects_empty_input():
+    with pytest.raises(ValueError, match="empty"):
+        plots.draw_test_episode([], [], [], [], "t")
+
+
+# ----------------------------------------------------------------------------- mean BG
+
+
+def test_mean_bg_draws_mean_and_sd_band(rng):
+    bg = synthetic_bg(rng, 5, 300)
+    minutes = np.arange(300) + 60  # the line uses the given minutes, not the column index
+    figure = plots.draw_mean_bg(minutes, bg, "Mean BG")
+    [ax] = figure.axes
+    hours = minutes / 60.0
+    mean_line = line(ax, "mean BG (5 episodes)")
+    assert_allclose(mean_line.get_xydata(), np.column_stack([hours, bg.mean(axis=0)]))
+    [sd_band] = ax.collections
+    assert sd_band.get_label() == "±1 SD across episodes (ddof 1)"
+    x, lower, upper = band(sd_band)
+    sd = np.std(bg, axis=0, ddof=1)
+    assert_allclose(x, hours)
+    assert_allclose(lower, bg.mean(axis=0) - sd)
+    assert_allclose(upper, bg.mean(axis=0) + sd)
+    assert guide_levels(ax) == [70.0, 180.0]
+    assert ax.get_xlim() == pytest.approx((1.0, hours[-1]))
+    assert (ax.get_title(), ax.get_xlabel(), ax.get_ylabel()) == ("Mean BG", "time (h)", "glucose (mg/dL)")
+    assert legend_texts(ax) == ["70 mg/dL", "180 mg/dL", "±1 SD across episodes (ddof 1)", "mean BG (5 episodes)"]
+
+
+def test_mean_bg_of_one_episode_has_no_band(rng):
     bg = synthetic_bg(rng, 1, 200)[0]
-    path = tmp_path / "mean_bg.png"
-    assert_png(path, plots.plot_mean_bg(path, np.arange(200), bg, "One episode"))
+    [ax] = plots.draw_mean_bg(np.arange(200), bg, "One episode").axes
+    assert len(ax.collections) == 0
+    assert_allclose(line(ax, "mean BG (1 episodes)").get_ydata(), bg)
+    assert legend_texts(ax) == ["70 mg/dL", "180 mg/dL", "mean BG (1 episodes)"]
 
 
-@pytest.mark.parametrize("n_episodes", [0, 1, 2, 60])
-def test_plot_learning_curve(tmp_path, rng, n_episodes):
-    steps = np.cumsum(rng.integers(40, 49, size=n_episodes))
-    returns = -100 + np.linspace(0, 50, n_episodes) + rng.normal(0, 5, n_episodes)
-    path = tmp_path / "learning_curve.png"
-    assert_png(path, plots.plot_learning_curve(path, steps, returns, "Learning curve"))
+# ----------------------------------------------------------------------------- learning curves
 
 
-def test_plot_learning_curve_explicit_window(tmp_path):
-    path = tmp_path / "lc.png"
-    written = plots.plot_learning_curve(path, [10, 20, 30], [1.0, 2.0, 3.0], "w", window=2)
-    assert_png(path, written)
+def test_learning_curve_draws_sorted_returns_and_their_moving_average(rng):
+    steps = np.cumsum(rng.integers(40, 49, size=60))
+    returns = -100 + np.linspace(0, 50, 60) + rng.normal(0, 5, 60)
+    shuffled = rng.permutation(60)
+    [ax] = plots.draw_learning_curve(steps[shuffled], returns[shuffled], "Learning curve").axes
+    assert_allclose(line(ax, "episode return").get_xydata(), np.column_stack([steps, returns]))
+    smoothed = line(ax, "moving average (3 episodes)")  # default window: 60 // 20
+    assert_allclose(smoothed.get_xdata(), steps)
+    assert_allclose(smoothed.get_ydata(), plots.moving_average(returns, 3))
+    assert_allclose(smoothed.get_ydata()[10], returns[8:11].mean())
+    assert (ax.get_title(), ax.get_xlabel(), ax.get_ylabel()) == ("Learning curve", "training step", "episode return")
+    assert legend_texts(ax) == ["episode return", "moving average (3 episodes)"]
+    assert texts(ax) == []
 
 
-def test_plot_learning_curves(tmp_path, rng):
-    def seed_run(n, offset):
-        steps = np.cumsum(rng.integers(40, 49, size=n))
-        return steps, offset + np.log1p(steps) + rng.normal(0, 0.5, n)
+def test_learning_curve_explicit_window_is_hand_computed():
+    [ax] = plots.draw_learning_curve([10, 20, 30], [1.0, 2.0, 3.0], "w", window=2).axes
+    assert_allclose(line(ax, "moving average (2 episodes)").get_ydata(), [1.0, 1.5, 2.5])
 
+
+def test_learning_curve_without_episodes_says_no_data():
+    [ax] = plots.draw_learning_curve([], [], "nothing").axes
+    assert len(ax.lines) == 0 and ax.get_legend() is None
+    assert texts(ax) == ["no data: no finished episode"]
+
+
+def test_learning_curve_of_one_episode_shows_the_point():
+    [ax] = plots.draw_learning_curve([48], [-3.0], "one").axes
+    [point] = ax.lines
+    assert_allclose(point.get_xydata(), [[48.0, -3.0]])
+    assert point.get_marker() == "o" and point.get_linestyle() == "None"
+    assert texts(ax) == ["no data to smooth: one episode only"]
+
+
+def test_learning_curves_mean_and_sd_across_seeds():
     curves = {
-        "dqn": [seed_run(80, 0.0), seed_run(75, 0.3), seed_run(90, -0.2)],
-        "noisy": [seed_run(60, 1.0)],
-        "one-episode": [([48], [-3.0])],
+        # constant returns, so the smoothed curves are constant: mean 2, SD √2, on the overlap [10, 90]
+        "dqn": [(np.arange(0, 101, 10), np.full(11, 1.0)), (np.arange(10, 91, 10), np.full(9, 3.0))],
+        # one seed, 5 episodes (window 1), returns linear in the step: the interpolation is exact
+        "noisy": [([0, 25, 50, 75, 100], [0.0, 0.5, 1.0, 1.5, 2.0])],
         "no-episodes": [([], [])],
-        "disjoint": [([0, 10, 20], [1.0, 2.0, 3.0]), ([100, 110], [4.0, 5.0])],
     }
-    path = tmp_path / "learning_curves.png"
-    assert_png(path, plots.plot_learning_curves(path, curves, "Learning curves"))
+    [ax] = plots.draw_learning_curves(curves, "Learning curves").axes
+    assert legend_texts(ax) == ["dqn (2 seeds)", "noisy (1 seed)"]
+    assert ax.get_legend().get_title().get_text() == "mean ± 1 SD across seeds"
+    dqn = line(ax, "dqn (2 seeds)")
+    assert_allclose(dqn.get_xdata(), np.linspace(10, 90, 200))
+    assert_allclose(dqn.get_ydata(), 2.0)
+    [dqn_band] = ax.collections  # noisy has one seed: no band
+    x, lower, upper = band(dqn_band)
+    assert_allclose(x, np.linspace(10, 90, 200))
+    assert_allclose(lower, 2.0 - np.sqrt(2.0))
+    assert_allclose(upper, 2.0 + np.sqrt(2.0))
+    noisy = line(ax, "noisy (1 seed)")
+    assert_allclose(noisy.get_ydata(), noisy.get_xdata() / 50.0)
+    assert noisy.get_color() != dqn.get_color()
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("training step", "episode return (smoothed)")
 
 
-def test_plot_learning_curves_empty(tmp_path):
-    path = tmp_path / "learning_curves.png"
-    assert_png(path, plots.plot_learning_curves(path, {}, "Nothing yet"))
+def test_learning_curves_seeds_without_overlap_and_single_episodes():
+    curves = {
+        "disjoint": [([0, 10, 20], [1.0, 2.0, 3.0]), ([100, 110], [4.0, 5.0])],
+        "one-episode": [([48], [-3.0])],
+    }
+    [ax] = plots.draw_learning_curves(curves, "t").axes
+    assert legend_texts(ax) == ["disjoint (seeds do not overlap)", "one-episode (1 seed)"]
+    first, second, single = ax.lines
+    assert_allclose(first.get_xydata(), [[0, 1], [10, 2], [20, 3]])  # each seed as it is (window 1)
+    assert_allclose(second.get_xydata(), [[100, 4], [110, 5]])
+    assert first.get_color() == second.get_color()
+    assert_allclose(single.get_xydata(), [[48.0, -3.0]])
+    assert single.get_marker() == "o"
+    assert len(ax.collections) == 0
 
 
-def test_plot_mean_bg_grid(tmp_path, rng):
-    panels = {name: synthetic_bg(rng, 4, 600) for name in ["dqn", "double", "dueling",
-                                                             "noisy", "basal"]}
-    panels["single"] = synthetic_bg(rng, 1, 600)
-    path = tmp_path / "mean_bg_grid.png"
-    assert_png(path, plots.plot_mean_bg_grid(path, panels, "Mean BG by algorithm"))
+def test_learning_curves_without_any_episode_say_no_data():
+    for curves in ({}, {"dqn": [([], [])]}):
+        [ax] = plots.draw_learning_curves(curves, "Nothing yet").axes
+        assert len(ax.lines) == 0 and texts(ax) == ["no data"]
+        assert ax.get_title() == "Nothing yet"
 
 
-def test_plot_mean_bg_grid_empty(tmp_path):
-    path = tmp_path / "grid.png"
-    assert_png(path, plots.plot_mean_bg_grid(path, {}, "empty"))
+# ----------------------------------------------------------------------------- mean BG grid
 
 
-def test_plot_agp(tmp_path, rng):
-    panels = {"dqn": synthetic_bg(rng, 6), "basal": synthetic_bg(rng, 3, 700)}
-    path = tmp_path / "agp.png"
-    assert_png(path, plots.plot_agp(path, panels, "AGP"))
+def test_mean_bg_grid_one_panel_per_label(rng):
+    panels = {name: synthetic_bg(rng, 4, 600) for name in ["basal", "dqn", "ddqn", "noisy"]}
+    panels["single"] = synthetic_bg(rng, 1, 300)
+    figure = plots.draw_mean_bg_grid(panels, "Mean BG by algorithm")
+    assert figure.get_suptitle() == "Mean BG by algorithm"
+    axes = figure.axes
+    assert len(axes) == 6  # 2 rows of 3
+    visible = [ax for ax in axes if ax.get_visible()]
+    assert [ax.get_title() for ax in visible] == ["basal (n=4)", "dqn (n=4)", "ddqn (n=4)", "noisy (n=4)",
+                                                  "single (n=1)"]
+    for ax, bg in zip(visible, panels.values()):
+        [mean_line] = [ln for ln in ax.lines if list(ln.get_xdata()) != [0, 1]]
+        assert_allclose(mean_line.get_xydata(), np.column_stack([np.arange(bg.shape[1]) / 60, bg.mean(axis=0)]))
+        assert guide_levels(ax) == [70.0, 180.0]
+        assert len(ax.collections) == (1 if bg.shape[0] > 1 else 0)
+    _, lower, upper = band(visible[0].collections[0])
+    sd = panels["basal"].std(axis=0, ddof=1)
+    assert_allclose(upper - lower, 2 * sd)
+    assert visible[0].get_xlim() == pytest.approx((0.0, 599 / 60))
+    assert visible[4].get_xlim() == visible[0].get_xlim()  # shared axes
+    assert legend_texts(visible[0]) == ["70 mg/dL", "180 mg/dL"]
+    assert all(ax.get_legend() is None for ax in visible[1:])
+    # y labels on the first column; x labels on the lowest visible panel of each column
+    assert [ax.get_ylabel() for ax in visible] == ["glucose (mg/dL)", "", "", "glucose (mg/dL)", ""]
+    assert [ax.get_xlabel() for ax in visible] == ["", "", "time (h)", "time (h)", "time (h)"]
+
+
+def test_mean_bg_grid_without_panels_says_no_data():
+    [ax] = plots.draw_mean_bg_grid({}, "empty").axes
+    assert texts(ax) == ["no data"]
+    assert (ax.get_title(), ax.get_xlabel(), ax.get_ylabel()) == ("empty", "time (h)", "glucose (mg/dL)")
+
+
+# ----------------------------------------------------------------------------- AGP
+
+
+def test_agp_draws_the_percentiles_of_each_time_of_day():
+    # Five episodes of one 2-minute "day": minute 0 reads 1..5, minute 1 reads 10..50 mg/dL.
+    # Linear-interpolated percentiles of 1..5: p5 = 1.2, p25 = 2, p50 = 3, p75 = 4, p95 = 4.8.
+    bg = np.array([[k, 10 * k] for k in range(1, 6)], dtype=float)
+    figure = plots.draw_agp({"dqn": bg}, "AGP", minutes_per_day=2, bin_minutes=1)
+    [ax] = figure.axes
+    hours = np.array([0.0, 1.0]) / 60
+    assert_allclose(line(ax, "median").get_xydata(), np.column_stack([hours, [3.0, 30.0]]))
+    outer, inner = ax.collections
+    assert (outer.get_label(), inner.get_label()) == ("5-95 %", "25-75 %")
+    x, p5, p95 = band(outer)
+    assert_allclose(x, hours)
+    assert_allclose(p5, [1.2, 12.0])
+    assert_allclose(p95, [4.8, 48.0])
+    _, p25, p75 = band(inner)
+    assert_allclose(p25, [2.0, 20.0])
+    assert_allclose(p75, [4.0, 40.0])
+    assert guide_levels(ax) == [70.0, 180.0]
+    assert ax.get_title() == "dqn (n=5)" and figure.get_suptitle() == "AGP"
+    assert ax.get_xlim() == pytest.approx((0.0, 2 / 60))
+    assert legend_texts(ax) == ["70 mg/dL", "180 mg/dL", "5-95 %", "25-75 %", "median"]
+
+
+def test_agp_folds_days_into_15_minute_bins():
+    # Two episodes of 1.5 days whose glucose is the number of the 15-minute bin of the day:
+    # every reading of a bin is equal, so every percentile of bin k is 100 + k.
+    minute_of_day = np.arange(N_MINUTES) % 1440
+    bg = np.tile(100.0 + minute_of_day // 15, (2, 1))
+    figure = plots.draw_agp({"basal": bg, "dqn": bg + 1}, "AGP")
+    basal_ax, dqn_ax = figure.axes
+    centres = (np.arange(96) * 15 + 7.5) / 60
+    assert_allclose(line(basal_ax, "median").get_xydata(), np.column_stack([centres, 100.0 + np.arange(96)]))
+    [dqn_median] = [ln for ln in dqn_ax.lines if list(ln.get_xdata()) != [0, 1]]
+    assert_allclose(dqn_median.get_ydata(), 101.0 + np.arange(96))
+    for collection in basal_ax.collections:
+        _, lower, upper = band(collection)
+        assert_allclose(lower, 100.0 + np.arange(96))
+        assert_allclose(upper, lower)
+    assert basal_ax.get_xlim() == (0.0, 24.0)
+    assert list(basal_ax.get_xticks()) == [0, 6, 12, 18, 24]
+    assert [ax.get_xlabel() for ax in figure.axes] == ["time of day (h)", "time of day (h)"]
+    assert [ax.get_title() for ax in figure.axes] == ["basal (n=2)", "dqn (n=2)"]
+    assert dqn_ax.get_legend() is None
+
+
+def test_agp_without_panels_says_no_data():
+    [ax] = plots.draw_agp({}, "empty").axes
+    assert texts(ax) == ["no data"]
+    assert ax.get_xlabel() == "time of day (h)"
 
 
 def test_agp_percentiles_fold_onto_time_of_day():
@@ -178,27 +390,26 @@ def test_agp_percentiles_fold_onto_time_of_day():
     bg = np.array([[1, 2, 3, 4, 5, 6, 7, 8, 9, 10],
                    [11, 12, 13, 14, 15, 16, 17, 18, 19, 20]], dtype=float)
     centres, p = plots._agp_percentiles(bg, 4)
-    np.testing.assert_array_equal(centres, [0, 1, 2, 3])
+    assert_array_equal(centres, [0, 1, 2, 3])
     assert p.shape == (5, 4)
-    np.testing.assert_allclose(p[2], [np.median([1, 5, 9, 11, 15, 19]),
-                                      np.median([2, 6, 10, 12, 16, 20]),
-                                      np.median([3, 7, 13, 17]),
-                                      np.median([4, 8, 14, 18])])
-    np.testing.assert_allclose(p[0, 0], np.percentile([1, 5, 9, 11, 15, 19], 5))
+    assert_allclose(p[2], [np.median([1, 5, 9, 11, 15, 19]),
+                           np.median([2, 6, 10, 12, 16, 20]),
+                           np.median([3, 7, 13, 17]),
+                           np.median([4, 8, 14, 18])])
+    assert_allclose(p[0, 0], np.percentile([1, 5, 9, 11, 15, 19], 5))
 
 
 def test_agp_percentiles_pool_time_of_day_bins():
     bg = np.array([[1, 2, 3, 4, 5, 6, 7, 8]], dtype=float)  # two days of 4 minutes
     centres, p = plots._agp_percentiles(bg, 4, bin_minutes=2)
-    np.testing.assert_allclose(centres, [1.0, 3.0])
-    np.testing.assert_allclose(p[2], [np.median([1, 2, 5, 6]), np.median([3, 4, 7, 8])])
-    np.testing.assert_allclose(p[4], [np.percentile([1, 2, 5, 6], 95),
-                                      np.percentile([3, 4, 7, 8], 95)])
+    assert_allclose(centres, [1.0, 3.0])
+    assert_allclose(p[2], [np.median([1, 2, 5, 6]), np.median([3, 4, 7, 8])])
+    assert_allclose(p[4], [np.percentile([1, 2, 5, 6], 95), np.percentile([3, 4, 7, 8], 95)])
 
 
 def test_agp_percentiles_unseen_minutes_are_nan():
     _, p = plots._agp_percentiles(np.array([[100.0, 120.0]]), 4)
-    np.testing.assert_allclose(p[2, :2], [100.0, 120.0])
+    assert_allclose(p[2, :2], [100.0, 120.0])
     assert np.isnan(p[:, 2:]).all()
 
 
@@ -208,7 +419,39 @@ def test_plot_agp_rejects_bin_that_does_not_divide_day(tmp_path, rng):
     assert list(tmp_path.iterdir()) == []
 
 
-# ----------------------------------------------------------------------------- atomicity
+# ----------------------------------------------------------------------------- PNG files
+
+
+def png_bytes(figure: matplotlib.figure.Figure) -> bytes:
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=plots.DPI)
+    return buffer.getvalue()
+
+
+def _figure_cases():
+    rng = np.random.default_rng(1)
+    minutes, bg, basal, carbs, bolus = synthetic_episode(240)
+    episodes = synthetic_bg(rng, 3, 240)
+    return {
+        "test_episode": ((minutes, bg, basal, carbs, "t"), {"cgm": bg + 5, "bolus": bolus}),
+        "mean_bg": ((minutes, episodes, "t"), {}),
+        "learning_curve": (([10, 20, 30], [1.0, 3.0, 2.0], "t"), {"window": 2}),
+        "learning_curves": (({"dqn": [([10, 20, 30], [1.0, 3.0, 2.0])]}, "t"), {}),
+        "mean_bg_grid": (({"a": episodes, "b": episodes[:1]}, "t"), {}),
+        "agp": (({"a": episodes}, "t", 240), {"bin_minutes": 30}),
+    }
+
+
+@pytest.mark.parametrize("name", list(_figure_cases()))
+def test_plot_writes_the_drawn_figure_as_png(tmp_path, name):
+    args, kwargs = _figure_cases()[name]
+    path = tmp_path / "nested" / f"{name}.png"
+    written = getattr(plots, f"plot_{name}")(str(path), *args, **kwargs)
+    assert written == path
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE
+    assert data == png_bytes(getattr(plots, f"draw_{name}")(*args, **kwargs))
+    assert [p.name for p in path.parent.iterdir()] == [path.name]  # no temporary file left
 
 
 def test_mismatched_lengths_raise_and_leave_nothing(tmp_path):
@@ -227,7 +470,6 @@ def test_mismatched_lengths_raise_and_leave_nothing(tmp_path):
     with pytest.raises(ValueError, match="panel"):
         plots.plot_agp(path, {"a": np.ones((0, 10))}, "bad")
     assert list(tmp_path.iterdir()) == []
-    assert plt.get_fignums() == []
 
 
 def test_failing_save_keeps_old_target_and_removes_tmp(tmp_path, monkeypatch):
@@ -235,7 +477,7 @@ def test_failing_save_keeps_old_target_and_removes_tmp(tmp_path, monkeypatch):
     path.write_bytes(b"previous figure")
 
     def broken_savefig(self, fname, **kwargs):
-        Path(fname).write_bytes(PNG_SIGNATURE + b"truncated")
+        fname.write(PNG_SIGNATURE + b"truncated")
         raise RuntimeError("disk full")
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", broken_savefig)

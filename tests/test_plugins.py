@@ -24,7 +24,7 @@ from typer.testing import CliRunner
 import apsim
 import apsim.plugins
 from apsim.cli import build_app
-from apsim.envs import REWARDS, RewardRegistry, T1DEnv
+from apsim.envs import RewardRegistry, T1DEnv
 from apsim.envs.rewards import builtin_rewards
 from apsim.errors import InputError
 from apsim.plugins import (
@@ -161,12 +161,6 @@ def failing_import():
     raise ImportError("No module named 'broken_plugin'")
 
 
-@pytest.fixture(autouse=True)
-def isolated_rewards(monkeypatch):
-    """The CLI adds plugin rewards to the global registry; undo that after each test."""
-    monkeypatch.setattr(REWARDS, "_specs", dict(REWARDS._specs))
-
-
 def runner() -> CliRunner:
     """A CliRunner that keeps stderr apart from stdout (click < 8.2 needs mix_stderr=False;
     from 8.2 on, ``result.stdout`` and ``result.stderr`` are always separate)."""
@@ -208,12 +202,13 @@ def test_hook_register_algorithms_through_the_cli():
 
 def test_hook_register_rewards():
     pm = make_plugin_manager(plugins=[ConstantPlugin()], autoload=False)
-    registry = collect_rewards(pm, registry=RewardRegistry())
+    registry = collect_rewards(pm)
     assert pm.warnings == []
-    assert registry.names() == [REWARD_NAME]
+    assert registry.names() == sorted(["gaussian", "risk", REWARD_NAME])  # built-ins come through the hook too
     assert registry.get(REWARD_NAME) is quarter_reward
-    assert registry.specs()[0].package == "test"
-    assert REWARD_NAME not in REWARDS  # only the registry asked for is filled
+    assert {s.name: s.package for s in registry.specs()} == {"gaussian": "apsim", "risk": "apsim", REWARD_NAME: "test"}
+    # Each collection fills a new registry: nothing global remembers the plugin's reward.
+    assert REWARD_NAME not in collect_rewards(make_plugin_manager(autoload=False))
 
 
 def test_hook_register_rewards_is_usable_by_an_env():
@@ -231,7 +226,7 @@ def test_collecting_rewards_twice_is_harmless():
     registry = collect_rewards(pm, registry=RewardRegistry())
     collect_rewards(pm, registry=registry)
     assert pm.warnings == []
-    assert registry.names() == [REWARD_NAME]
+    assert registry.names() == sorted(["gaussian", "risk", REWARD_NAME])
 
 
 def test_a_reward_name_taken_by_another_function_is_a_warning():
@@ -340,7 +335,7 @@ def test_a_plugin_raising_in_its_hook_costs_one_warning():
     assert registry.names() == BUILTIN_ALGORITHMS + ["const-basal"]
     rewards = collect_rewards(pm, registry=RewardRegistry())
     assert pm.warnings[1] == "plugin 'raiser' failed in register_rewards: RuntimeError: boom in rewards"
-    assert rewards.names() == [REWARD_NAME]
+    assert rewards.names() == sorted(["gaussian", "risk", REWARD_NAME])
 
 
 def test_a_duplicate_algorithm_name_keeps_the_first_registration():

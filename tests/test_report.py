@@ -18,18 +18,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import apsim.training.evaluate_run as evaluate_run_module
-import apsim.training.evaluation as evaluation_module
-import apsim.training.run as training_run
+import apsim.runs.evaluation as evaluate_run_module
+import apsim.runs.evaluation as evaluation_module
+import apsim.runs.train as training_run
 from apsim.sim import Simulator
 from apsim.report import build_report
 from apsim.report.collect import collect_runs
-from helpers import isolated, read_rows, run_apsim  # noqa: F401  (isolated: autouse fixture)
+from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord
+from apsim.scenario import default_scenario
+from helpers import read_rows, run_apsim
 
 MINUTES = 2160
+SCENARIO = default_scenario().model_dump(mode="json")  # its episodes last MINUTES
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 REPORT_FILES = ["agp.png", "comparison.csv", "comparison.md", "index.md", "learning_curves.png",
-                "mean_bg_grid.png", "paired.csv"]
+                "mean_bg_grid.png", "paired.csv", "report.json"]
 CONSENSUS = ["tir", "titr", "tbr70", "tbr54", "tar180", "tar250", "mean_bg", "sd_bg", "cv", "gmi", "lbgi", "hbgi",
              "basal_mean", "sigma_a", "tdi_U_day"]
 METRICS = ["tir_mean_trace", "tar_mean_trace", "tbr_mean_trace", "mu", "sigma", "tir_14", "tar_14", "tbr_14",
@@ -54,10 +57,11 @@ def make_eval(folder: Path, algo: str, *, skip: float = 0.0, train_seed: int = 0
     and per-episode metrics (the rest drawn at random)."""
     rng = rng or np.random.default_rng(zlib.crc32(f"{algo} {skip} {train_seed}".encode()))
     folder.mkdir(parents=True)
-    (folder / "config.json").write_text(json.dumps({
-        "command": "evaluate", "algo": algo, "train_seed": train_seed, "episodes": n_episodes, "seed": eval_seed,
-        "skip_prob": skip,
-    }), encoding="utf-8")
+    RunDir(folder).write_record(EvaluationRecord(
+        algo=algo, algo_config={}, train_seed=train_seed, episodes=n_episodes, seed=eval_seed, skip_prob=skip,
+        scenario=SCENARIO, versions={}))
+    for figure in (RunDir.TEST_EPISODE_FIGURE, RunDir.MEAN_BG_FIGURE):
+        (folder / figure).write_bytes(b"")
     values = {name: round(float(rng.uniform(1, 99)), 2) for name in METRICS}
     values.update(summary or {})
     _write_csv(folder / "summary.csv", SUMMARY_HEADER,
@@ -77,8 +81,11 @@ def make_eval(folder: Path, algo: str, *, skip: float = 0.0, train_seed: int = 0
 
 def make_training(folder: Path, algo: str, seed: int, n: int = 30) -> Path:
     folder.mkdir(parents=True)
-    (folder / "config.json").write_text(json.dumps({"command": "train", "algo": algo, "seed": seed,
-                                                    "status": "complete", "scenario": {}}), encoding="utf-8")
+    RunDir(folder).write_record(TrainingRecord(
+        algo=algo, algo_package="apsim", algo_config={}, seed=seed, steps=20 * n, checkpoint_every=None,
+        scenario=SCENARIO, versions={}, status="complete", episodes=n))
+    for name in (RunDir.MODEL, RunDir.CURVE_FIGURE):
+        (folder / name).write_bytes(b"")
     rng = np.random.default_rng(seed)
     _write_csv(folder / "learning_curve.csv", ["episode", "step", "return", "length"],
                [[k, 20 * (k + 1), round(float(rng.normal(-500 + 10 * k, 50)), 3), 20] for k in range(n)])
@@ -131,7 +138,7 @@ def no_simulation(monkeypatch):
     monkeypatch.setattr(Simulator, "advance", fail)
     monkeypatch.setattr(evaluation_module, "evaluate_policy", fail)
     monkeypatch.setattr(evaluate_run_module, "evaluate_policy", fail)
-    monkeypatch.setattr(training_run, "train_run", fail)
+    monkeypatch.setattr(training_run, "train_group", fail)
 
 
 # --------------------------------------------------------------------------- from CSVs alone
@@ -389,10 +396,26 @@ def test_figures_and_index(tmp_path, no_simulation):
         [t for t in tables if "tir_mean_trace" in t[0]][0]
 
 
+def test_index_holds_comparison_md_and_the_paired_csv_values(tmp_path, no_simulation):
+    base = np.full(4, 50.0)
+    make_eval(tmp_path / "runs" / "basal", "basal", n_episodes=4, episodes={"tir": base, "tbr70": base, "tar180": base})
+    # Δtir = 1.2349996: paired.csv stores 1.235 (6 significant digits), which shows as +1.24
+    make_eval(tmp_path / "runs" / "dqn", "dqn", n_episodes=4, episodes={"tir": base + 1.2349996, "tbr70": base - 2, "tar180": base})
+    build_report([tmp_path / "runs"], tmp_path / "out")
+    out = tmp_path / "out"
+    index = (out / "index.md").read_text(encoding="utf-8")
+    comparison = (out / "comparison.md").read_text(encoding="utf-8")
+    assert comparison.replace("# Comparison", "## Comparison", 1).replace("\n## ", "\n### ") in index
+    [row] = read_rows(out / "paired.csv")
+    assert row["tir_diff"] == "1.235"
+    [pairs] = [t for t in markdown_tables(index) if any(cell.startswith("Δtir") for cell in t[0])]
+    assert pairs[1] == [["dqn", "0", "1", "+1.24 [+1.24, +1.24]", "-2.00 [-2.00, -2.00]", "+0.00 [+0.00, +0.00]"]]
+
+
 def test_training_runs_alone_give_learning_curves(tmp_path, no_simulation):
     make_training(tmp_path / "runs" / "dqn-seed0", "dqn", 0)
     written = build_report([tmp_path / "runs"], tmp_path / "out")
-    assert sorted(written) == ["index.md", "learning_curves.png"]
+    assert sorted(written) == ["index.md", "learning_curves.png", "report.json"]
     assert (tmp_path / "out" / "learning_curves.png").read_bytes()[:8] == PNG_MAGIC
     assert "](learning_curves.png)" in (tmp_path / "out" / "index.md").read_text(encoding="utf-8")
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import copy
+import json
 from importlib import resources
 from pathlib import Path
 
@@ -117,6 +118,14 @@ skip_prob = 0.1
 actions = [0, 1]
 """
     assert load_scenario(write(tmp_path, toml, "s.toml")) == load_scenario(write(tmp_path, VALID, "s.yaml"))
+
+
+def test_json_schema_shows_the_plausible_ranges():
+    schema = json.loads(json.dumps(Scenario.model_json_schema()))
+    weight = schema["$defs"]["Patient"]["properties"]["weight_kg"]
+    assert (weight["minimum"], weight["maximum"]) == (20, 250)
+    history = schema["$defs"]["Control"]["properties"]["bg_history_min"]
+    assert (history["minimum"], history["maximum"]) == (1, 1440)
 
 
 def test_with_skip_prob_validates():

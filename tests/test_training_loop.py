@@ -1,5 +1,7 @@
-"""The training loop: learning on a bandit for every preset, truncation bootstrapping,
-seeded determinism, and exact resumption from a weights-only checkpoint."""
+"""The training loop: truncation bootstrapping, loop counters and callbacks, seeded
+determinism, and exact resumption from a weights-only checkpoint.
+
+Learning itself is tested on a chain with known values in ``test_learning_chain.py``."""
 
 import math
 
@@ -10,8 +12,8 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 from apsim.agents.dqn import DQNAgent
+from apsim.agents.loop import CURVE_COLUMNS, configure_torch, final_observations, train
 from apsim.agents.presets import PRESETS
-from apsim.training.loop import CURVE_COLUMNS, configure_torch, final_observations, train
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -20,33 +22,6 @@ def one_thread():
 
 
 # ---------------------------------------------------------------- test environments
-class ContextBandit(gym.Env):
-    """One-step episodes: the observation one-hot-encodes a random context, reward +1 for
-    the matching action and −1 otherwise, then the episode terminates.
-
-    A wrong action costs −1 rather than 0 so that an untried action (Q ≈ 0 at
-    initialisation) looks better than a tried wrong one: the NoisyNet presets have no ε to
-    fall back on, and with 0/1 rewards their parameter noise (σ0 = 0.5) often never
-    tries the right action of a context on so small a problem."""
-
-    def __init__(self, n: int = 3):
-        self.n = n
-        self.observation_space = gym.spaces.Box(0.0, 1.0, (n,), np.float32)
-        self.action_space = gym.spaces.Discrete(n)
-
-    def _obs(self):
-        return np.eye(self.n, dtype=np.float32)[self.context]
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.context = int(self.np_random.integers(self.n))
-        return self._obs(), {}
-
-    def step(self, action):
-        reward = 1.0 if action == self.context else -1.0
-        return self._obs(), reward, True, False, {}
-
-
 class EndlessReward(gym.Env):
     """A single state and a single action with reward 1, forever (cut by a TimeLimit)."""
 
@@ -125,42 +100,14 @@ class ContextChainVectorEnv(gym.vector.VectorEnv):
         self.ctx = state["ctx"].numpy().copy()
 
 
-# ---------------------------------------------------------------- learning
-FAST = {
-    "batch_size": 32,
-    "buffer_size": 2000,
-    "learning_starts": 64,
-    "target_update_interval": 20,
-    "eps_decay": 200,
-    "lr": 3e-3,
-}
-
-
-# C51 support matched to the bandit's returns in [−1, 1]. With the T1D support [−100, 60]
-# an untrained categorical head predicts ≈ −20 (the support's mean) for every action, so
-# without ε the first action tried in a context (−1) already beats all untried ones.
-BANDIT_SUPPORT = {"v_min": -2.0, "v_max": 2.0}
-
-
-@pytest.mark.parametrize("name", list(PRESETS))
-def test_every_preset_learns_the_optimal_action_of_a_contextual_bandit(name):
-    support = BANDIT_SUPPORT if PRESETS[name].config_cls().distributional else {}
-    cfg = PRESETS[name].make_config(**FAST, **support)
-    agent = DQNAgent(obs_dim=3, n_actions=3, config=cfg, seed=0, total_steps=2000)
-    env = sync_vector_env(ContextBandit, 4)
-    result = train(agent, env, 2000, seed=0)
-    assert result.env_steps == 2000 and result.episodes == 2000
-    contexts = np.eye(3, dtype=np.float32)
-    np.testing.assert_array_equal(agent.act(contexts, explore=False), [0, 1, 2])
-    q = agent.greedy_q(contexts)
-    assert np.all(q[np.arange(3), np.arange(3)] > q[~np.eye(3, dtype=bool)].reshape(3, 2).max(1) + 0.5)
-
-
+# ---------------------------------------------------------------- bootstrapping
 @pytest.mark.parametrize("n_step", [1, 3])
 def test_time_limit_truncation_bootstraps_from_the_final_observation(n_step):
     # reward 1 forever, γ = 0.5: Q = 1/(1 − γ) = 2. Treating the time limit as a terminal
     # would give 1 + γ·(2/3)·Q, i.e. Q = 1.5, for episodes of 3 steps.
-    cfg = PRESETS["dqn"].make_config(**{**FAST, "gamma": 0.5, "n_step": n_step, "lr": 3e-3})
+    cfg = PRESETS["dqn"].make_config(
+        batch_size=32, buffer_size=2000, learning_starts=64, target_update_interval=20, lr=3e-3, gamma=0.5, n_step=n_step
+    )
     agent = DQNAgent(obs_dim=1, n_actions=1, config=cfg, seed=0, total_steps=1200)
     env = sync_vector_env(lambda: gym.wrappers.TimeLimit(EndlessReward(), max_episode_steps=3), 2)
     result = train(agent, env, 1200, seed=0)
@@ -221,8 +168,8 @@ def test_final_observations_from_object_or_2d_arrays():
 
 def test_checkpointing_needs_an_env_with_state():
     cfg = PRESETS["dqn"].make_config(**TINY)
-    agent = DQNAgent(3, 3, cfg, seed=0, total_steps=10)
-    env = sync_vector_env(ContextBandit, 2)
+    agent = DQNAgent(1, 1, cfg, seed=0, total_steps=10)
+    env = sync_vector_env(EndlessReward, 2)  # gymnasium's SyncVectorEnv has no get_state()
     with pytest.raises(TypeError, match="get_state"):
         train(agent, env, 10, checkpoint_every=5, on_checkpoint=lambda s: None)
     with pytest.raises(TypeError, match="set_state"):
@@ -260,7 +207,10 @@ def test_resumed_run_reproduces_the_uninterrupted_run(name, tmp_path):
     assert state["loop"]["steps"] == half
     fresh_agent, fresh_env = make_run(name, total_steps=total)
     resumed = train(fresh_agent, fresh_env, total, resume_state=state)
-    assert resumed.curve == full.curve
+    before = state["loop"]["episodes"]  # the checkpoint counts episodes; the run keeps their rows
+    assert before == sum(row["step"] <= half for row in full.curve) and "curve" not in state
+    assert resumed.curve == full.curve[before:]
+    assert resumed.episodes == full.episodes
     assert resumed.env_steps == full.env_steps and resumed.updates == full.updates
     assert_same_weights(fresh_agent, agent)
     assert fresh_agent.updates == agent.updates

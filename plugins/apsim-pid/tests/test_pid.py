@@ -11,7 +11,7 @@ from apsim.plugins import collect_algorithms, make_plugin_manager
 from apsim.policy import Patients, Policy
 from apsim.scenario import Scenario, default_scenario
 from apsim.sim import PatientParameters, optimal_basal
-from apsim.training.evaluation import evaluate_policy
+from apsim.runs.evaluation import evaluate_policy
 from apsim_pid import PIDConfig, PIDController
 
 SCENARIO = default_scenario()

@@ -12,7 +12,8 @@ Modules, one job each:
 - ``prioritized``: proportional prioritized replay (Schaul et al. 2016);
 - ``nstep``: the per-env n-step return accumulator (Sutton 1988; Hessel et al. 2018);
 - ``dqn``: ``DQNAgent``, acting, the update step and resumable state;
-- ``dqn_policy``: the DQN family behind apsim's policy contract (action index → rate);
+- ``loop``: the interaction loop of the family over a gymnasium vector env;
+- ``algorithm``: the DQN family behind apsim's policy contract (action index → rate) and its presets' registration;
 - ``baselines``: the built-in baseline controllers.
 
 Nothing is imported here so that ``import apsim.agents`` stays cheap (torch is heavy).

@@ -125,6 +125,21 @@ class DQNFamilyConfig(BaseModel):
             )
         return self
 
+    def parameter_count(self, obs_dim: int, n_actions: int) -> int:
+        """An upper estimate of the Q-network's parameters (noisy layers have twice as many)."""
+        width, depth = self.hidden_size, self.hidden_layers
+        outputs = n_actions * (self.atoms if self.distributional else 1)
+        streams = 2 if self.dueling else 1
+        weights = obs_dim * width + (depth - 1) * width * width * streams + width * (outputs + 1) * streams
+        biases = depth * width * streams + outputs + 1
+        return (weights + biases) * (2 if self.noisy else 1)
+
+    def learner_memory(self, obs_dim: int, n_actions: int) -> int:
+        """Bytes a learner holds: the replay buffer (s, a, R, s', d, and PER's trees), the
+        online and target networks, their gradients and Adam's two moments (float32)."""
+        per_transition = 4 * (2 * obs_dim) + 8 + 4 + 4 + (16 * 2 if self.prioritized else 0)
+        return self.buffer_size * per_transition + 5 * 4 * self.parameter_count(obs_dim, n_actions)
+
     @property
     def effective_learning_starts(self) -> int:
         """Transitions the buffer must hold before the first update (one batch by default)."""

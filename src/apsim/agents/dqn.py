@@ -6,7 +6,8 @@ One learner with independent switches (see :class:`~apsim.agents.config.DQNFamil
 - Double DQN (van Hasselt et al. 2016, eq. 4): y = R + d·Q̂(s', argmax_a Q(s', a)).
 - Dueling (Wang et al. 2016): a network architecture only (:mod:`~apsim.agents.networks`).
 - Prioritized replay (Schaul et al. 2016, Alg. 1): sample ∝ p^α, weight the loss by w_i,
-  set p_i = |δ_i| + ε after the update.
+  set p_i = |δ_i| + ε after the update. The uniform buffer returns weights of one and
+  ignores the priorities, so the update step is the same for both.
 - NoisyNet (Fortunato et al. 2018): no ε-greedy; noise resampled after every batch, with
   independent noise in the target network.
 - C51 (Bellemare et al. 2017, Alg. 1): project R + d·z onto the support, cross-entropy loss;
@@ -15,9 +16,12 @@ One learner with independent switches (see :class:`~apsim.agents.config.DQNFamil
   (:mod:`~apsim.agents.nstep`), so the update is the same for every n.
 
 Randomness: the agent owns a numpy ``Generator`` (ε-greedy, replay sampling) and a
-``torch.Generator`` (weight initialisation, noise), both derived from ``seed`` through
-``numpy.random.SeedSequence([seed, AGENT_STREAM])``; nothing draws from a global RNG, so
-two agents with the same seed and the same experience stay bit-identical.
+``torch.Generator`` (weight initialisation, noise), both derived from ``seed`` by
+:func:`agent_generators`; nothing draws from a global RNG, so two agents with the same
+seed and the same experience stay bit-identical.
+
+Acting greedily needs the network only: :func:`q_values` and :func:`network_state` serve
+both the learner and an acting policy that holds no buffer, target or optimiser.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from apsim.agents.config import DQNFamilyConfig
-from apsim.agents.distributional import make_support, project_distribution
+from apsim.agents.distributional import project_distribution
 from apsim.agents.networks import QNetwork
 from apsim.agents.noisy import load_noise_state, noise_state
 from apsim.agents.prioritized import PrioritizedReplayBuffer
@@ -55,6 +59,14 @@ def beta_schedule(t: float, total: float, beta_start: float, beta_end: float) ->
     """β annealed linearly from β_0 at t = 0 to β_1 at t = total (Schaul et al. 2016, §3.4)."""
     fraction = min(t / total, 1.0) if total > 0 else 1.0
     return beta_start + fraction * (beta_end - beta_start)
+
+
+def agent_generators(seed: int) -> tuple[np.random.Generator, torch.Generator]:
+    """The agent's numpy and torch random streams, spawned from
+    ``numpy.random.SeedSequence([seed, AGENT_STREAM])``."""
+    numpy_seq, torch_seq = np.random.SeedSequence([seed, AGENT_STREAM]).spawn(2)
+    torch_generator = torch.Generator().manual_seed(int(torch_seq.generate_state(1, np.uint64)[0]))
+    return np.random.default_rng(numpy_seq), torch_generator
 
 
 def clone_tree(obj: Any) -> Any:
@@ -89,6 +101,20 @@ def _training_mode(net: nn.Module, training: bool) -> Iterator[None]:
         net.train(previous)
 
 
+def q_values(net: QNetwork, obs: np.ndarray, *, noise: bool = False) -> np.ndarray:
+    """Q(s, ·) of ``net`` for a batch (B, obs_dim) → (B, n_actions), without gradient;
+    noisy layers at their mean weights unless ``noise``."""
+    obs_t = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+    with torch.no_grad(), _training_mode(net, noise):
+        return net.q_values(obs_t).numpy()
+
+
+def network_state(net: QNetwork) -> dict[str, torch.Tensor]:
+    """Copies of the network's weights and buffers (input normalisation, C51 support):
+    what ``model.pt`` holds."""
+    return clone_tree(dict(net.state_dict()))
+
+
 class DQNAgent:
     """A DQN-family learner.
 
@@ -117,16 +143,13 @@ class DQNAgent:
         self.seed = seed
         self.total_steps = total_steps
 
-        numpy_seq, torch_seq = np.random.SeedSequence([seed, AGENT_STREAM]).spawn(2)
-        self.rng = np.random.default_rng(numpy_seq)
-        self.torch_generator = torch.Generator().manual_seed(int(torch_seq.generate_state(1, np.uint64)[0]))
+        self.rng, self.torch_generator = agent_generators(seed)
 
         self.online = QNetwork(
             obs_dim, n_actions, config, generator=self.torch_generator, obs_shift=obs_shift, obs_scale=obs_scale
         )
         self.target = copy.deepcopy(self.online).requires_grad_(False)
         self.target.reset_noise(self.torch_generator)  # target noise independent of the online net's
-        self.support = make_support(config.v_min, config.v_max, config.atoms) if config.distributional else None
         self._params = list(self.online.parameters())
         self.optimizer = _adam(self._params, config.lr)
 
@@ -166,9 +189,7 @@ class DQNAgent:
     # ------------------------------------------------------------------ acting
     def greedy_q(self, obs: np.ndarray, *, noise: bool = False) -> np.ndarray:
         """Q(s, ·) for a batch (B, obs_dim) → (B, n_actions); mean weights unless ``noise``."""
-        obs_t = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
-        with torch.no_grad(), _training_mode(self.online, noise):
-            return self.online.q_values(obs_t).numpy()
+        return q_values(self.online, obs, noise=noise)
 
     def act(self, obs: np.ndarray, explore: bool = True) -> np.ndarray:
         """Actions (B,) int64 for observations (B, obs_dim).
@@ -204,31 +225,27 @@ class DQNAgent:
         """
         rows = torch.arange(len(reward))
         if self.config.distributional:
+            support = self.target.support  # the atoms z_i
             next_probs = self.target.probs(next_obs)  # p_i(s', a) of the target net
             if self.config.double:
                 selector = self.online.q_values(next_obs)
             else:
-                selector = (next_probs * self.support).sum(-1)
+                selector = (next_probs * support).sum(-1)
             best = selector.argmax(dim=1)
-            return project_distribution(next_probs[rows, best], reward, discount, self.support)
+            return project_distribution(next_probs[rows, best], reward, discount, support)
         next_q = self.target.q_values(next_obs)
         selector = self.online.q_values(next_obs) if self.config.double else next_q
         best = selector.argmax(dim=1)
         return reward + discount * next_q[rows, best]
 
     def update(self) -> dict[str, float]:
-        """One gradient step on a sampled minibatch; returns ``loss`` (and ``beta`` with PER)."""
+        """One gradient step on a sampled minibatch; returns ``{"loss": ...}``."""
         cfg = self.config
-        info: dict[str, float] = {}
 
-        # 1. Sample a minibatch: uniformly, or ∝ p^α with importance weights (Schaul 2016).
-        if cfg.prioritized:
-            info["beta"] = beta = self.beta
-            indices, batch, is_weights = self.buffer.sample(cfg.batch_size, beta)
-            weights = torch.from_numpy(is_weights)
-        else:
-            indices, batch = self.buffer.sample(cfg.batch_size)
-            weights = None
+        # 1. Sample a minibatch with its importance weights: ∝ p^α with PER (Schaul 2016),
+        #    uniformly with weights of one otherwise.
+        indices, batch, is_weights = self.buffer.sample(cfg.batch_size, self.beta)
+        weights = torch.from_numpy(is_weights)
         obs = torch.from_numpy(batch.obs)
         action = torch.from_numpy(batch.action)
         reward = torch.from_numpy(batch.reward)
@@ -252,7 +269,7 @@ class DQNAgent:
             else:
                 per_sample = F.huber_loss(q, target, reduction="none", delta=1.0)
             new_priority = target - q  # δ
-        loss = (weights * per_sample).mean() if weights is not None else per_sample.mean()
+        loss = (weights * per_sample).mean()
 
         # 4. Gradient step.
         self.optimizer.zero_grad(set_to_none=True)
@@ -261,9 +278,8 @@ class DQNAgent:
             nn.utils.clip_grad_norm_(self._params, cfg.grad_clip_norm, foreach=True)
         self.optimizer.step()
 
-        # 5. PER: p_i = |δ_i| + ε (or the C51 loss) for the sampled transitions.
-        if cfg.prioritized:
-            self.buffer.update_priorities(indices, new_priority.detach().numpy())
+        # 5. PER: p_i = |δ_i| + ε (or the C51 loss) for the sampled transitions (uniform: no-op).
+        self.buffer.update_priorities(indices, new_priority.detach().numpy())
 
         # 6. NoisyNet: fresh noise after each training batch, online and target.
         if cfg.noisy:
@@ -277,8 +293,7 @@ class DQNAgent:
             interval = cfg.target_update_interval
             self._next_target_sync = (self.env_steps // interval + 1) * interval
 
-        info["loss"] = float(loss.detach())
-        return info
+        return {"loss": float(loss.detach())}
 
     def sync_target(self) -> None:
         """θ⁻ ← θ (weights and buffers; the target keeps its own noise)."""
@@ -286,8 +301,8 @@ class DQNAgent:
 
     # ------------------------------------------------------------------ state
     def policy_state_dict(self) -> dict[str, torch.Tensor]:
-        """The online network's weights and input normalisation (what ``model.pt`` holds)."""
-        return clone_tree(dict(self.online.state_dict()))
+        """The online network's weights and buffers (what ``model.pt`` holds)."""
+        return network_state(self.online)
 
     def load_policy_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         """Load weights saved by :meth:`policy_state_dict` into the online and target nets."""

@@ -77,8 +77,9 @@ class QNetwork(nn.Module):
     """Action-value network for the DQN family.
 
     ``forward`` returns Q-values (B, n_actions) for a scalar head and logits
-    (B, n_actions, atoms) for a categorical head; use :meth:`q_values`, :meth:`probs`
-    or :meth:`log_probs` rather than interpreting the output yourself.
+    (B, n_actions, atoms) for a categorical head; use :meth:`q_values` or :meth:`probs`
+    rather than interpreting the output yourself. A categorical network holds the C51
+    atoms as its ``support`` buffer (saved with the weights).
 
     Args:
         obs_dim, n_actions: input and output sizes.
@@ -167,10 +168,6 @@ class QNetwork(nn.Module):
     def probs(self, obs: torch.Tensor) -> torch.Tensor:
         """C51 probabilities p_i(s, ·), shape (B, n_actions, atoms)."""
         return F.softmax(self(obs), dim=-1)
-
-    def log_probs(self, obs: torch.Tensor) -> torch.Tensor:
-        """C51 log-probabilities, shape (B, n_actions, atoms) (stable log-softmax)."""
-        return F.log_softmax(self(obs), dim=-1)
 
     def reset_noise(self, generator: torch.Generator | None = None) -> None:
         """Resample the noise of every noisy layer (no-op without noisy layers)."""

@@ -35,6 +35,9 @@ class NoisyLinear(nn.Module):
         in_features, out_features: layer sizes (p and q in the paper).
         sigma0: σ0 of the initialisation σ = σ0/√p (0.5 in the paper).
         generator: torch generator used for the initial weights and first noise sample.
+
+    Fresh noise is drawn with :func:`reset_noise`, for this layer or for all the layers of
+    a network at once.
     """
 
     def __init__(
@@ -56,7 +59,7 @@ class NoisyLinear(nn.Module):
         self.register_buffer("eps_in", torch.zeros(in_features), persistent=False)
         self.register_buffer("eps_out", torch.zeros(out_features), persistent=False)
         self.reset_parameters(generator)
-        self.reset_noise(generator)
+        reset_noise([self], generator)
 
     @torch.no_grad()
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
@@ -66,19 +69,6 @@ class NoisyLinear(nn.Module):
         nn.init.uniform_(self.bias_mu, -bound, bound, generator=generator)
         self.weight_sigma.fill_(self.sigma0 * bound)
         self.bias_sigma.fill_(self.sigma0 * bound)
-
-    @torch.no_grad()
-    def reset_noise(self, generator: torch.Generator | None = None) -> None:
-        """Draw fresh factorised noise: p + q Gaussians instead of p·q."""
-        z = torch.randn(self.in_features + self.out_features, generator=generator)
-        self.set_noise(z)
-
-    @torch.no_grad()
-    def set_noise(self, z: torch.Tensor) -> None:
-        """Use the standard normal draws ``z`` (length p + q) as the layer's noise."""
-        z = scale_noise(z)
-        self.eps_in.copy_(z[: self.in_features])
-        self.eps_out.copy_(z[self.in_features :])
 
     @property
     def noise_size(self) -> int:
@@ -103,7 +93,11 @@ def noisy_layers(module: nn.Module) -> list[NoisyLinear]:
 
 @torch.no_grad()
 def reset_noise(layers: nn.Module | Sequence[NoisyLinear], generator: torch.Generator | None = None) -> None:
-    """Resample the noise of every noisy layer (of a module, or in a list) with one draw."""
+    """Draw fresh factorised noise for every noisy layer (of a module, or in a sequence).
+
+    One draw of Σ (p + q) standard normals, split in layer order, p + q per layer instead
+    of p·q (Fortunato et al. 2018, §3.2); for a single layer that is ``randn(p + q)``.
+    """
     layers = noisy_layers(layers) if isinstance(layers, nn.Module) else layers
     if not layers:
         return

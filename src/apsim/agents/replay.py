@@ -97,12 +97,17 @@ class ReplayBuffer:
             discount=self.discount[indices],
         )
 
-    def sample(self, batch_size: int) -> tuple[np.ndarray, Transitions]:
-        """``batch_size`` transitions drawn uniformly with replacement: (indices, batch)."""
+    def sample(self, batch_size: int, beta: float = 1.0) -> tuple[np.ndarray, Transitions, np.ndarray]:
+        """``batch_size`` transitions drawn uniformly with replacement: (indices, batch,
+        importance weights). Uniform sampling needs no correction, so the weights are all
+        one (and ``beta`` is unused); the batch has the shape of a prioritized one."""
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         indices = self.rng.integers(0, self.size, batch_size)
-        return indices, self.get(indices)
+        return indices, self.get(indices), np.ones(batch_size, np.float32)
+
+    def update_priorities(self, indices: np.ndarray, errors: np.ndarray) -> None:
+        """Nothing to do: uniform sampling has no priorities."""
 
     _FIELDS = ("obs", "action", "reward", "next_obs", "discount")
 

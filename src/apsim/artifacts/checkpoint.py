@@ -3,6 +3,9 @@
 Only tensors, numbers, strings, lists, tuples and dicts go in, so loading never runs code
 from the file. numpy arrays are stored as tensors (and read back as tensors, which
 ``numpy.asarray`` accepts).
+
+torch is imported on first use, so that a command that never touches a checkpoint (such as
+evaluating a baseline) does not pay for importing it.
 """
 
 from __future__ import annotations
@@ -11,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from apsim.artifacts.io import atomic_write
 from apsim.errors import InputError
@@ -19,6 +21,8 @@ from apsim.errors import InputError
 
 def to_safe_tree(obj: Any) -> Any:
     """``obj`` with every numpy array or scalar turned into a tensor or Python number."""
+    import torch
+
     if isinstance(obj, np.ndarray):
         return torch.from_numpy(np.ascontiguousarray(obj).copy())
     if isinstance(obj, np.generic):
@@ -32,12 +36,16 @@ def to_safe_tree(obj: Any) -> Any:
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> Path:
     """Write ``state`` atomically (temporary file, then rename)."""
+    import torch
+
     safe = to_safe_tree(state)
     return atomic_write(Path(path), lambda f: torch.save(safe, f))
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
     """Read a checkpoint with ``weights_only=True``; a missing or corrupt file is an InputError."""
+    import torch
+
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: checkpoint not found")

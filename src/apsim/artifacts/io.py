@@ -88,19 +88,32 @@ def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) 
 
 
 def write_columns_csv(path: Path, columns: dict[str, np.ndarray], formats: dict[str, str]) -> Path:
-    """Write equal-length numeric columns fast (numpy formatting), atomically.
+    """Write equal-length numeric columns fast, atomically, with the bytes ``numpy.savetxt`` gives.
 
     ``formats`` gives a printf format per column, e.g. ``{"minute": "%d", "bg": "%.4f"}``.
+    A column with few distinct values (minutes, a constant basal rate, mostly-zero boluses)
+    formats each distinct value once.
     """
     names = list(columns)
-    fmt = ",".join(formats[name] for name in names)
-    table = np.column_stack([np.asarray(columns[n], dtype=np.float64) for n in names])
+    cells = [_formatted(np.asarray(columns[n], dtype=np.float64), formats[n]) for n in names]
+    lengths = {len(c) for c in cells}
+    if len(lengths) > 1:
+        raise ValueError(f"columns have different lengths: {sorted(lengths)}")
+    body = "\n".join(map(",".join, zip(*cells)))
+    text = ",".join(names) + "\n" + (body + "\n" if body else "")
+    return write_text(path, text)
 
-    def write(handle: IO[bytes]) -> None:
-        handle.write((",".join(names) + "\n").encode())
-        np.savetxt(handle, table, fmt=fmt, delimiter=",")
 
-    return atomic_write(path, write)
+def _formatted(values: np.ndarray, fmt: str) -> list[str]:
+    """``fmt % v`` for every value, formatting each distinct value once where that pays."""
+    if values.size == 0:
+        return []
+    unique, inverse = np.unique(values, return_inverse=True)
+    negative_zero = bool(np.any((values == 0) & np.signbit(values)))  # unique() would merge -0.0 and 0.0
+    if unique.size > values.size // 2 or negative_zero:
+        return [fmt % v for v in values.tolist()]
+    text = [fmt % v for v in unique.tolist()]
+    return [text[i] for i in inverse.tolist()]
 
 
 def read_csv(path: Path) -> tuple[list[str], list[list[str]]]:

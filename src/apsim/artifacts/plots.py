@@ -1,11 +1,12 @@
 """Figures for runs, evaluations and reports, written as PNG files.
 
-Every function here takes plain numpy arrays (it never reads a CSV and never simulates),
-draws one figure with matplotlib's object-oriented API on an Agg canvas (no pyplot, so no
-global figure state and no GUI backend), and writes the PNG atomically: the figure is saved
-to ``<name>.tmp`` in the target's directory and then moved onto the target with
-``os.replace``. A failed draw or save therefore never leaves a partial PNG behind, and an
-existing PNG is only replaced by a complete one.
+Every figure comes as a pair. ``draw_*(...)`` takes plain numpy arrays (it never reads a
+CSV and never simulates) and returns one :class:`~matplotlib.figure.Figure`, drawn with
+matplotlib's object-oriented API on an Agg canvas (no pyplot, so no global figure state and
+no GUI backend); tests inspect what it plotted. ``plot_*(path, ...)`` draws the same figure
+and writes it as PNG through :func:`apsim.artifacts.io.atomic_write`. Bad input fails in
+the draw, before any file is opened, and a failed save never leaves a partial PNG behind:
+an existing PNG is only replaced by a complete one.
 
 Units follow the package's public interface: glucose in mg/dL, basal rate in mU/min,
 boluses in mU (labelled in U), carbohydrates in g. Inputs give time in minutes; the axes
@@ -30,7 +31,15 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
+from apsim.artifacts.io import atomic_write
+
 __all__ = [
+    "draw_agp",
+    "draw_learning_curve",
+    "draw_learning_curves",
+    "draw_mean_bg",
+    "draw_mean_bg_grid",
+    "draw_test_episode",
     "moving_average",
     "plot_agp",
     "plot_learning_curve",
@@ -107,17 +116,8 @@ def _new_figure(width: float, height: float) -> Figure:
 
 
 def _save(figure: Figure, path: str | os.PathLike[str]) -> Path:
-    """Write ``figure`` to ``path`` as PNG via a same-directory temporary file."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(target.name + ".tmp")
-    try:
-        figure.savefig(tmp, format="png", dpi=DPI)
-        os.replace(tmp, target)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return target
+    """Write ``figure`` to ``path`` as PNG, atomically (see :func:`atomic_write`)."""
+    return atomic_write(Path(path), lambda f: figure.savefig(f, format="png", dpi=DPI))
 
 
 def _glucose_guides(ax, *, band: bool = True, label: bool = True) -> None:
@@ -186,8 +186,7 @@ def _colours(n: int) -> list:
 # ----------------------------------------------------------------------------- figures
 
 
-def plot_test_episode(
-    path: str | os.PathLike[str],
+def draw_test_episode(
     minutes: ArrayLike,
     bg: ArrayLike,
     basal: ArrayLike,
@@ -195,7 +194,7 @@ def plot_test_episode(
     title: str,
     cgm: ArrayLike | None = None,
     bolus: ArrayLike | None = None,
-) -> Path:
+) -> Figure:
     """One evaluation episode: glucose above, insulin actions below, on a time axis in h.
 
     Upper panel: plasma glucose ``bg`` (mg/dL) at each ``minute``, the optional sensor
@@ -204,7 +203,7 @@ def plot_test_episode(
     ``carbs > 0``, annotated with the meal's grams. Lower panel (same time axis): the basal
     rate ``basal`` (mU/min) as a step function, each value held over [minute, minute + 1),
     and, if ``bolus`` (mU per minute row) is given, a marker at every bolus annotated in U.
-    All arrays are 1-D with one entry per minute. Returns the path written.
+    All arrays are 1-D with one entry per minute.
     """
     t_min = _vector("minutes", minutes)
     n = t_min.size
@@ -258,21 +257,16 @@ def plot_test_episode(
     ax_ins.set_ylabel("basal rate (mU/min)")
     ax_ins.set_xlabel(_TIME_LABEL)
     ax_ins.set_xlim(hours[0], step_x[-1])
-    return _save(figure, path)
+    return figure
 
 
-def plot_mean_bg(
-    path: str | os.PathLike[str],
-    minutes: ArrayLike,
-    bg_episodes: ArrayLike,
-    title: str,
-) -> Path:
+def draw_mean_bg(minutes: ArrayLike, bg_episodes: ArrayLike, title: str) -> Figure:
     """Mean plasma glucose per minute across episodes, with a ±1 SD band.
 
     ``bg_episodes`` has shape (n_episodes, n_minutes) in mg/dL (a 1-D array is one episode)
     and ``minutes`` gives the minute of each column. The line is the mean across episodes
     at each minute; the band is ±1 SD across episodes (ddof 1, omitted for one episode).
-    Dashed lines mark 70 and 180 mg/dL. Time is shown in h. Returns the path written.
+    Dashed lines mark 70 and 180 mg/dL. Time is shown in h.
     """
     bg = _episodes("bg_episodes", bg_episodes)
     t_min = _vector("minutes", minutes, bg.shape[1])
@@ -287,16 +281,15 @@ def plot_mean_bg(
     ax.set_ylabel(_GLUCOSE_LABEL)
     ax.set_xlim(hours[0], hours[-1])
     ax.legend(loc="upper right", fontsize=8)
-    return _save(figure, path)
+    return figure
 
 
-def plot_learning_curve(
-    path: str | os.PathLike[str],
+def draw_learning_curve(
     steps: ArrayLike,
     returns: ArrayLike,
     title: str,
     window: int | None = None,
-) -> Path:
+) -> Figure:
     """Episode returns of one training run against the training step.
 
     ``steps[i]`` is the environment step at which episode ``i`` ended and ``returns[i]``
@@ -304,7 +297,6 @@ def plot_learning_curve(
     bold line is their trailing moving average over ``window`` episodes (default
     ``max(1, n // 20)``, see :func:`moving_average`). With no episode the figure says
     "no data"; with one episode it shows that point and says there is nothing to smooth.
-    Returns the path written.
     """
     step_v = _vector("steps", steps)
     return_v = _vector("returns", returns, step_v.size)
@@ -333,14 +325,13 @@ def plot_learning_curve(
         ax.plot(step_v, moving_average(return_v, w), color="tab:blue", lw=1.8,
                 label=f"moving average ({w} episodes)")
         ax.legend(loc="lower right", fontsize=8)
-    return _save(figure, path)
+    return figure
 
 
-def plot_learning_curves(
-    path: str | os.PathLike[str],
+def draw_learning_curves(
     curves: Mapping[str, Sequence[tuple[ArrayLike, ArrayLike]]],
     title: str,
-) -> Path:
+) -> Figure:
     """Smoothed learning curves of several algorithms, mean and ±1 SD across seeds.
 
     ``curves`` maps an algorithm name to one ``(steps, returns)`` pair per training seed
@@ -350,7 +341,7 @@ def plot_learning_curves(
     algorithm's seeds cover (no extrapolation). The line is the mean across seeds, the band
     ±1 SD across seeds (ddof 1, omitted for one seed); one colour per algorithm. Seeds with
     no episode are skipped; if an algorithm's seeds share no step range, each seed is drawn
-    as a thin line instead. Returns the path written.
+    as a thin line instead.
     """
     prepared: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for algo, runs in curves.items():
@@ -373,7 +364,7 @@ def plot_learning_curves(
     ax.set_ylabel("episode return (smoothed)")
     if not prepared:
         _no_data(ax)
-        return _save(figure, path)
+        return figure
 
     for colour, (algo, seeds) in zip(_colours(len(prepared)), prepared.items()):
         lo = max(s[0] for s, _ in seeds)
@@ -398,21 +389,17 @@ def plot_learning_curves(
                 label=f"{algo} ({n_seeds} {plural})")
     ax.legend(loc="lower right", fontsize=8, title="mean ± 1 SD across seeds",
               title_fontsize=8)
-    return _save(figure, path)
+    return figure
 
 
-def plot_mean_bg_grid(
-    path: str | os.PathLike[str],
-    panels: Mapping[str, ArrayLike],
-    title: str,
-) -> Path:
+def draw_mean_bg_grid(panels: Mapping[str, ArrayLike], title: str) -> Figure:
     """Small multiples of mean glucose per minute, one panel per label.
 
     ``panels`` maps a label (the subplot title, e.g. an algorithm) to an array of shape
     (n_episodes, n_minutes) of plasma glucose in mg/dL, column j being minute j. Each
     panel shows the mean across episodes with a ±1 SD band (ddof 1, omitted for one
     episode) and dashed 70 and 180 mg/dL lines; all panels share their axes, time in h.
-    Returns the path written.
+    With no panel the figure says "no data".
     """
     data = {str(label): _episodes(f"panel {label!r}", bg) for label, bg in panels.items()}
     if not data:
@@ -422,7 +409,7 @@ def plot_mean_bg_grid(
         ax.set_xlabel(_TIME_LABEL)
         ax.set_ylabel(_GLUCOSE_LABEL)
         _no_data(ax)
-        return _save(figure, path)
+        return figure
 
     figure, axes = _panel_grid(len(data), title)
     for k, (ax, (label, bg)) in enumerate(zip(axes.flat, data.items())):
@@ -433,7 +420,7 @@ def plot_mean_bg_grid(
     axes.flat[0].set_xlim(0.0, max((bg.shape[1] - 1) / 60.0 for bg in data.values()) or 1.0)
     _label_grid(axes, len(data), _TIME_LABEL, _GLUCOSE_LABEL)
     axes.flat[0].legend(loc="upper right", fontsize=7)
-    return _save(figure, path)
+    return figure
 
 
 def _agp_percentiles(
@@ -462,14 +449,13 @@ def _agp_percentiles(
     return centres.astype(float), out
 
 
-def plot_agp(
-    path: str | os.PathLike[str],
+def draw_agp(
     panels: Mapping[str, ArrayLike],
     title: str,
     minutes_per_day: int = 1440,
     *,
     bin_minutes: int = 15,
-) -> Path:
+) -> Figure:
     """Ambulatory glucose profile (AGP) per label, over the time of day.
 
     ``panels`` maps a label to plasma glucose of shape (n_episodes, n_minutes) in mg/dL,
@@ -480,7 +466,7 @@ def plot_agp(
     bin the 5th, 25th, 50th, 75th and 95th percentiles are drawn at the bin centre: a light
     5-95 % band, a darker 25-75 % band and the median line. Dashed lines mark 70 and
     180 mg/dL; the x axis is the time of day in h (0-24 for 1440 min/day); panels share
-    their axes. Returns the path written.
+    their axes. With no panel the figure says "no data".
     """
     mpd = operator.index(minutes_per_day)
     width = operator.index(bin_minutes)
@@ -497,7 +483,7 @@ def plot_agp(
         ax.set_xlabel("time of day (h)")
         ax.set_ylabel(_GLUCOSE_LABEL)
         _no_data(ax)
-        return _save(figure, path)
+        return figure
 
     figure, axes = _panel_grid(len(data), title)
     for k, (ax, (label, bg)) in enumerate(zip(axes.flat, data.items())):
@@ -517,4 +503,24 @@ def plot_agp(
         first_ax.set_xticks(np.arange(0, 25, 6))
     _label_grid(axes, len(data), "time of day (h)", _GLUCOSE_LABEL)
     first_ax.legend(loc="upper right", fontsize=7, ncols=2)
-    return _save(figure, path)
+    return figure
+
+
+def _writer(draw):
+    """``plot_*(path, *args, **kwargs)``: write what ``draw(*args, **kwargs)`` draws to ``path``
+    as PNG (atomically) and return the path."""
+
+    def plot(path: str | os.PathLike[str], *args, **kwargs) -> Path:
+        return _save(draw(*args, **kwargs), path)
+
+    plot.__name__ = plot.__qualname__ = draw.__name__.replace("draw_", "plot_", 1)
+    plot.__doc__ = f"Write :func:`{draw.__name__}` to ``path`` as PNG; returns the path written."
+    return plot
+
+
+plot_test_episode = _writer(draw_test_episode)
+plot_mean_bg = _writer(draw_mean_bg)
+plot_learning_curve = _writer(draw_learning_curve)
+plot_learning_curves = _writer(draw_learning_curves)
+plot_mean_bg_grid = _writer(draw_mean_bg_grid)
+plot_agp = _writer(draw_agp)

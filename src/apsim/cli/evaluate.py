@@ -16,8 +16,7 @@ from apsim.cli.scenario import check_reward
 from apsim.errors import InputError
 from apsim.plugins import plugin_versions
 from apsim.scenario import load_scenario
-from apsim.training.policies import load_trained_policy
-from apsim.training.run import read_run_config
+from apsim.runs.trained import load_trained_policy
 
 SHOWN = ("tir_mean_trace", "tar_mean_trace", "tbr_mean_trace", "mu", "sigma", "tir_14", "tbr_14",
          "tir_mean", "tbr70_mean", "tbr54_mean", "cv_mean", "lbgi_mean", "hbgi_mean", "tdi_U_day_mean",
@@ -25,7 +24,7 @@ SHOWN = ("tir_mean_trace", "tar_mean_trace", "tbr_mean_trace", "mu", "sigma", "t
 
 
 def load_policy(ctx, algo: str | None, run: Path | None, scenario: str | None, seed: int):
-    """(name, policy, algo config record, evaluation scenario) for --algo or --run.
+    """(name, policy, algo config record, evaluation scenario, training seed) for --algo or --run.
 
     A trained policy is rebuilt on the scenario it was trained on; it is evaluated on that
     scenario unless ``--scenario`` names another.
@@ -38,9 +37,9 @@ def load_policy(ctx, algo: str | None, run: Path | None, scenario: str | None, s
             raise InputError(f"algorithm {algo!r} learns; train it first (apsim train --algo {algo}) and evaluate with --run DIR")
         config = spec.make_config()
         s = load_scenario(scenario)
-        return spec.name, spec.factory(config, s, seed), config.model_dump(mode="json"), s
-    spec, policy, config, trained_on = load_trained_policy(ctx.algorithms, run)
-    return spec.name, policy, config, load_scenario(scenario) if scenario else trained_on
+        return spec.name, spec.factory(config, s, seed), config.model_dump(mode="json"), s, None
+    spec, policy, config, trained_on, record = load_trained_policy(ctx.algorithms, run)
+    return spec.name, policy, config, load_scenario(scenario) if scenario else trained_on, record.seed
 
 
 def print_summary(summary: dict, as_json: bool, seconds: float, out: Path) -> None:
@@ -71,10 +70,10 @@ def add_commands(app: typer.Typer, ctx) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     ) -> None:
         """Evaluate a policy greedily on fixed evaluation episodes; write CSVs and figures."""
-        from apsim.training.evaluate_run import evaluate_run
+        from apsim.runs.evaluation import evaluate_run
 
         with reported_errors():
-            name, policy, config, s = load_policy(ctx, algo, run, scenario, seed)
+            name, policy, config, s, train_seed = load_policy(ctx, algo, run, scenario, seed)
             if skip_bolus is not None:
                 s = s.with_skip_prob(skip_bolus)
             check_reward(s, ctx.rewards)
@@ -86,7 +85,6 @@ def add_commands(app: typer.Typer, ctx) -> None:
             started = time.perf_counter()
             summary = evaluate_run(
                 policy, name, config, s, episodes=episodes, seed=seed, out=target, overwrite=overwrite,
-                run=run, plugin_versions=plugin_versions(ctx.pm),
-                train_seed=None if run is None else int(read_run_config(run).get("seed", 0)),
+                run=run, plugin_versions=plugin_versions(ctx.pm), train_seed=train_seed, rewards=ctx.rewards,
             )
             print_summary(summary, as_json, time.perf_counter() - started, target)

@@ -47,6 +47,8 @@ class ExperimentDisplay:
         status = "done" if outcome.ok else "FAILED"
         if outcome.ok and outcome.skipped:
             status += f" (reused: {', '.join(outcome.skipped)})"
+        if outcome.ok and outcome.notes:
+            status += f" ({'; '.join(outcome.notes)})"
         self.progress.update(task, completed=self.progress.tasks[task].total, status=status)
         self.progress.advance(self.overall)
 
@@ -62,6 +64,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
         out: Path = typer.Option(None, "--out", help="Output directory (default runs/<experiment name>/)."),
         jobs: int = typer.Option(1, "--jobs", min=1, help="Worker processes."),
         set_: list[str] = typer.Option(None, "--set", help="Override a field by dotted path: steps=2000, overrides.all.batch_size=512."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Write into a directory that is not this experiment's, and retrain runs of another configuration."),
     ) -> None:
         """Train and evaluate every (algorithm, seed) of an experiment, then build its report."""
         from apsim.experiments.models import load_experiment
@@ -76,14 +79,15 @@ def add_commands(app: typer.Typer, ctx) -> None:
             started = time.perf_counter()
             try:
                 outcomes = run_experiment(experiment, scenario, ctx.algorithms, target, jobs=jobs, display=display,
-                                          plugin_versions=plugin_versions(ctx.pm))
+                                          plugin_versions=plugin_versions(ctx.pm), rewards=ctx.rewards,
+                                          overwrite=overwrite)
             finally:
                 display.stop()
             failed = [o for o in outcomes if not o.ok]
             for o in failed:
                 print(f"error: {o.job.label} failed: {o.message}", file=sys.stderr)
             folders = [p for p in (target / "eval", target / "train") if p.is_dir()]
-            folders += sorted({o.job.train_dir.parent for o in outcomes if o.job.reused})
+            folders += sorted({r.train_dir.parent for o in outcomes for r in o.job.runs if r.reused})
             if folders:
                 try:
                     build_report(folders, target / "report", overwrite=True, title=experiment.name,
@@ -91,7 +95,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
                 except ApsimError as err:
                     print(f"error: report: {'; '.join(err.problems)}", file=sys.stderr)
                     failed.append(err)
-            print(f"{len(outcomes) - len([o for o in outcomes if not o.ok])}/{len(outcomes)} runs ok in "
+            print(f"{len(outcomes) - len([o for o in outcomes if not o.ok])}/{len(outcomes)} jobs ok in "
                   f"{time.perf_counter() - started:.0f} s; report in {target / 'report'}", file=sys.stderr)
             print((target / "report" / "index.md").as_posix())
             if failed:

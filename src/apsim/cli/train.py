@@ -13,10 +13,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from apsim.cli.errors import reported_errors
 from apsim.cli.overrides import parse_assignments, validated_config
 from apsim.cli.scenario import check_reward
+from apsim.errors import InputError
 from apsim.plugins import plugin_versions
+from apsim.resources import check_threads
 from apsim.scenario import load_scenario
-from apsim.training.loop import configure_torch
-from apsim.training.run import train_run
+from apsim.runs.train import train_group
 
 
 class TrainingProgress:
@@ -62,25 +63,54 @@ def add_commands(app: typer.Typer, ctx) -> None:
         algo: str = typer.Option(..., "--algo", help="The learning algorithm (see apsim algos)."),
         scenario: str = typer.Option(None, "--scenario", help="Scenario file or built-in name (default: the built-in default)."),
         steps: int = typer.Option(100_000, "--steps", min=1, help="Training budget in environment steps."),
-        seed: int = typer.Option(0, "--seed", min=0, help="Training seed."),
-        out: Path = typer.Option(None, "--out", help="Run directory (default runs/<algo>-seed<N>/)."),
+        seed: int = typer.Option(None, "--seed", min=0, help="Training seed (default 0)."),
+        seeds: str = typer.Option(None, "--seeds", help="Several training seeds, trained together in one process: 0,1,2."),
+        out: Path = typer.Option(None, "--out", help="Run directory (default runs/<algo>-seed<N>/); with --seeds, the parent of the seeds' directories (default runs/)."),
         set_: list[str] = typer.Option(None, "--set", help="Override a config field: key=value (repeatable)."),
-        resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its checkpoint."),
+        resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run (every seed's, with --seeds) from its checkpoint."),
         checkpoint_every: int = typer.Option(10_000, "--checkpoint-every", min=1, help="Steps between checkpoints."),
-        threads: int = typer.Option(1, "--threads", min=1, help="Torch threads (1 keeps results independent of the machine)."),
+        threads: int = typer.Option(1, "--threads", min=1, help="Torch threads, at most the machine's cores (1 keeps results independent of the machine)."),
     ) -> None:
-        """Train an agent; write config.json, model.pt and the learning curve."""
+        """Train an agent; write config.json, model.pt and the learning curve (one run directory per seed)."""
+        from apsim.agents.loop import configure_torch
+
         with reported_errors():
             spec = ctx.algorithms.get(algo)
             config = validated_config(spec.config, parse_assignments(set_))
+            group = parse_seeds(seeds, seed)
             s = load_scenario(scenario)
             check_reward(s, ctx.rewards)
-            configure_torch(threads)
-            target = out or Path("runs") / f"{spec.name}-seed{seed}"
-            with TrainingProgress(steps, f"{spec.name} seed {seed}") as bar:
-                outcome = train_run(
-                    spec, config, s, steps=steps, seed=seed, out=target, resume=resume,
+            configure_torch(check_threads(threads))
+            if seeds is None:
+                targets = [out or Path("runs") / f"{spec.name}-seed{group[0]}"]
+            else:
+                targets = [(out or Path("runs")) / f"{spec.name}-seed{k}" for k in group]
+            label = f"{spec.name} seed{'s' if len(group) > 1 else ''} {','.join(map(str, group))}"
+            with TrainingProgress(steps, label) as bar:
+                outcomes = train_group(
+                    spec, config, s, steps=steps, seeds=group, outs=targets, resume=resume,
                     checkpoint_every=checkpoint_every, plugin_versions=plugin_versions(ctx.pm), progress=bar,
+                    rewards=ctx.rewards,
                 )
-            print(f"trained {spec.name} for {steps} steps ({outcome.episodes} episodes) in {outcome.seconds:.1f} s", file=sys.stderr)
-            print(outcome.out.as_posix())
+            episodes = ", ".join(str(o.episodes) for o in outcomes)
+            print(f"trained {spec.name} for {steps} steps ({episodes} episodes) in {outcomes[0].seconds:.1f} s",
+                  file=sys.stderr)
+            for outcome in outcomes:
+                print(outcome.out.as_posix())
+
+
+def parse_seeds(seeds: str | None, seed: int | None) -> list[int]:
+    """The training seeds of ``--seeds 0,1,2`` or ``--seed N`` (0 by default)."""
+    if seeds is None:
+        return [0 if seed is None else seed]
+    if seed is not None:
+        raise InputError("give --seed N or --seeds A,B,..., not both")
+    try:
+        group = [int(part) for part in seeds.split(",")]
+    except ValueError:
+        raise InputError(f"--seeds {seeds!r}: expected comma-separated whole numbers, e.g. 0,1,2") from None
+    if any(k < 0 for k in group):
+        raise InputError(f"--seeds {seeds!r}: seeds are 0 or more")
+    if len(set(group)) != len(group):
+        raise InputError(f"--seeds {seeds!r}: each seed once")
+    return group

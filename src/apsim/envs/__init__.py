@@ -7,7 +7,7 @@ N patients in one array computation.
 
 from apsim.envs.closed_loop import ClosedLoop
 from apsim.envs.core import EnvCore, resolve_scenario
-from apsim.envs.rewards import REWARDS, RewardRegistry
+from apsim.envs.rewards import RewardRegistry, builtin_rewards
 from apsim.envs.t1d import T1DEnv
 from apsim.envs.vector import T1DVectorEnv
 
@@ -26,4 +26,14 @@ def register() -> None:
         )
 
 
-__all__ = ["ENV_ID", "REWARDS", "ClosedLoop", "EnvCore", "RewardRegistry", "T1DEnv", "T1DVectorEnv", "register", "resolve_scenario"]
+__all__ = [
+    "ENV_ID",
+    "ClosedLoop",
+    "EnvCore",
+    "RewardRegistry",
+    "T1DEnv",
+    "T1DVectorEnv",
+    "builtin_rewards",
+    "register",
+    "resolve_scenario",
+]

@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from apsim.envs.closed_loop import ClosedLoop
-from apsim.envs.rewards import REWARDS, RewardRegistry
+from apsim.envs.rewards import RewardRegistry, builtin_rewards
 from apsim.errors import InputError
 from apsim.scenario import Scenario, load_scenario
 
@@ -57,7 +57,7 @@ class EnvCore:
         self.scenario = resolve_scenario(scenario)
         self.mode = mode
         self.action_mode = action_mode
-        self.reward_fn = (rewards or REWARDS).get(self.scenario.reward.kind)
+        self.reward_fn = (rewards if rewards is not None else builtin_rewards()).get(self.scenario.reward.kind)
         self.loop = ClosedLoop(self.scenario, n, record=record)
         self.multipliers = np.asarray(self.scenario.control.actions, dtype=np.float64)
         self.steps = np.zeros(n, dtype=np.int64)

@@ -1,4 +1,4 @@
-"""Rewards by name (SPEC §3), in a registry that plugins extend through a hook.
+"""Rewards by name (SPEC §3), and the registry type that the plugin hook fills.
 
 A reward function maps the CGM readings of one control step, shape (n, step_min) in mg/dL,
 and the scenario's reward settings to one reward per patient, shape (n,). The out-of-range
@@ -74,13 +74,16 @@ def risk_reward(cgm_mgdl: np.ndarray, settings: Reward) -> np.ndarray:
     return -magni_risk(cgm_mgdl).mean(axis=1)
 
 
+BUILTIN_REWARDS = (
+    ("gaussian", gaussian_reward, "Gaussian of the CGM around the target (SPEC §3)"),
+    ("risk", risk_reward, "negative Magni risk of the CGM, averaged over the step"),
+)
+"""(name, function, summary) of each built-in reward; apsim's built-in plugin registers them."""
+
+
 def builtin_rewards() -> RewardRegistry:
-    """A registry holding only the built-in rewards ``gaussian`` and ``risk``."""
+    """A new registry holding only the built-in rewards (what an env uses when given none)."""
     registry = RewardRegistry()
-    registry.register("gaussian", gaussian_reward, "Gaussian of the CGM around the target (SPEC §3)")
-    registry.register("risk", risk_reward, "negative Magni risk of the CGM, averaged over the step")
+    for name, fn, summary in BUILTIN_REWARDS:
+        registry.register(name, fn, summary)
     return registry
-
-
-#: The registry environments use by default; ``apsim.plugins`` adds plugin rewards to it.
-REWARDS = builtin_rewards()

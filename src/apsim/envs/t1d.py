@@ -22,7 +22,7 @@ class T1DEnv(gym.Env):
     default), ``mode`` (``"train"`` terminates on an out-of-range step when the scenario's
     reward says so; ``"eval"`` always runs the full episode), ``action_mode``
     (``"discrete"`` multiples of b*, or ``"rate"``, a basal rate in mU/min) and ``rewards``
-    (a reward registry; the default one holds the built-ins and plugin rewards).
+    (a reward registry, e.g. the plugin manager's; the built-in rewards when None).
 
     ``info`` carries the optimal basal rate ``b_star`` [mU/min], the episode ``minute``, and
     after a step the plasma glucose ``bg_mgdl`` at its end and the delivered ``basal_mU_min``.

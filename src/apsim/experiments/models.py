@@ -5,10 +5,25 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from apsim.errors import InputError
 from apsim.scenario import Scenario, builtin_names, load_scenario, read_mapping, validate_model
+
+
+SLUG_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$"
+
+
+def _safe_slug(value: str) -> str:
+    """A name that becomes one path component: no separators, no '..', not absolute."""
+    if ".." in value:
+        raise ValueError("must not contain '..'")
+    return value
+
+
+Slug = Annotated[str, Field(pattern=SLUG_PATTERN), AfterValidator(_safe_slug)]
+"""A name used as a file name: 1-100 letters, digits, '.', '_' or '-', starting with a letter
+or digit (so no '/', no '..' and nothing absolute)."""
 
 
 class _Strict(BaseModel):
@@ -36,14 +51,14 @@ class Evaluation(_Strict):
 class Experiment(_Strict):
     """One study: every algorithm × seed is trained (if it learns) and evaluated."""
 
-    name: str = Field(min_length=1)
+    name: Slug = Field(description="Names the output directory runs/<name>/: letters, digits, '.', '_' or '-'.")
     scenario: str = Field(description="A path relative to the experiment file, or a built-in scenario name.")
     algorithms: list[str] = Field(min_length=1)
     seeds: list[Annotated[int, Field(ge=0)]] = Field(default_factory=lambda: [0, 1, 2], min_length=1)
     steps: Annotated[int, Field(ge=1)] = 100_000
     overrides: Overrides = Field(default_factory=Overrides)
     evaluation: Evaluation = Field(default_factory=Evaluation)
-    reuse: str | None = Field(
+    reuse: Slug | None = Field(
         default=None,
         description="Name of an experiment whose output sits beside this one; its finished "
         "training runs are reused when their configuration matches.",

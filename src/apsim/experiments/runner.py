@@ -1,4 +1,8 @@
-"""Running an experiment: every (algorithm, seed) trained and evaluated, N at a time.
+"""Running an experiment: every (algorithm, seed) trained and evaluated, N jobs at a time.
+
+A job is one algorithm with all its seeds: they train together in one process (an algorithm
+with ``learn_group`` updates them with batched operations), so ``--jobs 2`` runs two
+algorithms side by side.
 
 Layout of the output directory::
 
@@ -7,15 +11,19 @@ Layout of the output directory::
     eval/<algo>-seed<N>-skip<P>/     evaluations of each run at each skip probability
     report/                          ``apsim report`` over eval/ and train/
 
-It is resumable: finished trainings and evaluations are detected and skipped, an
-interrupted training resumes from its checkpoint. A failing job is reported and the others
-go on. Baselines do not learn, so they are evaluated once (with the first seed's name).
+It is resumable: finished trainings and evaluations whose records match what the experiment
+asks for are skipped, an interrupted training resumes from its checkpoint, and a training of
+another configuration stops the experiment before anything is written (``--overwrite``
+retrains it). A failing job is reported and the others go on. Baselines do not learn, so
+they are evaluated once (with the first seed's name). Worker processes end with the
+experiment's process, and every run directory is locked by the one process writing it.
 """
 
 from __future__ import annotations
 
-import json
 import multiprocessing
+import os
+import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -26,18 +34,22 @@ from typing import Any
 from pydantic import ValidationError
 
 from apsim.artifacts.io import write_json
-from apsim.artifacts.rundir import package_versions
 from apsim.errors import ApsimError, InputError
 from apsim.experiments.models import Experiment
-from apsim.plugins.registry import AlgorithmRegistry
+from apsim.policy import AlgorithmRegistry
+from apsim.runs.evaluation import evaluation_record
+from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord, package_versions
+from apsim.runs.train import training_record
 from apsim.scenario import Scenario
-
-EVAL_FILES = ("config.json", "bg.csv", "episodes.csv", "summary.csv", "test_episode.png", "mean_bg.png")
 
 
 @dataclass(frozen=True)
-class Job:
-    """One algorithm and seed: an optional training, then one evaluation per skip probability."""
+class Run:
+    """One algorithm and seed: an optional training, then one evaluation per skip probability.
+
+    ``retrain`` marks a training whose directory holds another configuration's run, to be
+    replaced (only planned with ``overwrite``).
+    """
 
     algo: str
     seed: int
@@ -46,10 +58,31 @@ class Job:
     train_dir: Path | None
     reused: bool
     evaluations: tuple[tuple[float, Path], ...]
+    retrain: bool = False
 
     @property
     def label(self) -> str:
         return f"{self.algo}-seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class Job:
+    """One algorithm's seeds, trained together in one process (SPEC §5), then evaluated."""
+
+    algo: str
+    learning: bool
+    config: dict[str, Any]
+    runs: tuple[Run, ...]
+
+    @property
+    def label(self) -> str:
+        seeds = ",".join(str(r.seed) for r in self.runs)
+        return f"{self.algo}-seed{seeds}" if len(self.runs) == 1 else f"{self.algo}-seeds{seeds}"
+
+    @property
+    def reused(self) -> bool:
+        """Whether every training of the job comes from another experiment."""
+        return all(r.reused for r in self.runs)
 
 
 @dataclass
@@ -59,27 +92,26 @@ class JobOutcome:
     message: str = ""
     seconds: float = 0.0
     skipped: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
 
-def evaluation_complete(path: Path, expected: dict[str, Any] | None = None) -> bool:
-    """Whether ``path`` holds a finished evaluation (every file written) whose ``config.json``
-    agrees with ``expected`` on each of its keys (so a changed budget is re-evaluated)."""
-    if not all((path / name).is_file() for name in EVAL_FILES):
-        return False
-    if not expected:
-        return True
-    try:
-        record = json.loads((path / "config.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(record, dict) and all(record.get(key) == value for key, value in expected.items())
+def expected_evaluation(run: Run, experiment: Experiment, scenario: Scenario, skip_prob: float) -> EvaluationRecord:
+    """The record the evaluation of ``run`` at ``skip_prob`` writes (its identity decides reuse)."""
+    return evaluation_record(run.algo, run.config, scenario.with_skip_prob(skip_prob),
+                             episodes=experiment.evaluation.episodes, seed=experiment.evaluation.seed,
+                             run=run.train_dir, train_seed=run.seed)
 
 
-def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmRegistry, out: Path) -> list[Job]:
-    """The jobs of ``experiment``; unknown algorithms and invalid overrides are InputErrors."""
-    from apsim.training.run import is_complete, read_run_config
+def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmRegistry, out: Path, *,
+              overwrite: bool = False) -> list[Job]:
+    """The jobs of ``experiment``: one per algorithm, holding a run per seed.
 
-    problems, jobs = [], []
+    Unknown algorithms and invalid overrides are InputErrors. So is a finished or interrupted
+    training under ``out`` whose record differs from what the experiment now asks for (a
+    changed budget, config or scenario): it is never reused silently. With ``overwrite`` such
+    a training is planned to be replaced instead.
+    """
+    problems, stale, jobs = [], [], []
     for algo in experiment.algorithms:
         try:
             spec = registry.get(algo)
@@ -88,7 +120,7 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
             continue
         values = experiment.overrides.for_algo(algo) if spec.kind == "learning" else {}
         try:
-            config = spec.config.model_validate(values).model_dump(mode="json")
+            config_model = spec.config.model_validate(values)
         except ValidationError as err:
             own = experiment.overrides.per_algo.get(algo, {})
             for problem in err.errors(include_url=False):
@@ -97,52 +129,141 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
                 path = ".".join([where, *map(str, loc)])
                 problems.append(f"• {path}: {problem['msg']} (for {algo})")
             continue
+        config = config_model.model_dump(mode="json")
         seeds = experiment.seeds if spec.kind == "learning" else experiment.seeds[:1]
+        runs: list[Run] = []
         for seed in seeds:
             name = f"{algo}-seed{seed}"
-            train_dir, reused = None, False
+            train_dir, reused, retrain = None, False, False
             if spec.kind == "learning":
+                expected = training_record(spec, config_model, scenario, steps=experiment.steps, seed=seed,
+                                           checkpoint_every=10_000)
                 train_dir = out / "train" / name
                 if experiment.reuse:
-                    candidate = out.parent / experiment.reuse / "train" / name
-                    if is_complete(candidate):
-                        record = read_run_config(candidate)
-                        same = (record.get("algo_config") == config and record.get("steps") == experiment.steps
-                                and record.get("seed") == seed and record.get("scenario") == scenario.model_dump(mode="json"))
-                        if same:
-                            train_dir, reused = candidate, True
+                    candidate = RunDir(out.parent / experiment.reuse / "train" / name)
+                    if candidate.status(expected) == "complete":
+                        train_dir, reused = candidate.path, True
+                if not reused and RunDir(train_dir).status(expected) == "stale":
+                    if overwrite:
+                        retrain = True
+                    else:
+                        differ = RunDir(train_dir).differences(expected) or ["files missing"]
+                        stale.append(f"{name} ({', '.join(differ)})")
             evaluations = tuple(
                 (p, out / "eval" / f"{name}-skip{p:g}") for p in experiment.evaluation.skip_probs
             )
-            jobs.append(Job(algo, seed, spec.kind == "learning", config, train_dir, reused, evaluations))
+            runs.append(Run(algo, seed, spec.kind == "learning", config, train_dir, reused, evaluations, retrain))
+        jobs.append(Job(algo, spec.kind == "learning", config, tuple(runs)))
     if problems:
         raise InputError(*problems)
+    if stale:
+        raise InputError(
+            f"{out}: {len(stale)} training run(s) hold results of another configuration: {'; '.join(stale)}",
+            "rerun with --overwrite to retrain them, or give another --out to keep both",
+        )
     return jobs
 
 
+def _train_job(job: Job, spec, config, scenario: Scenario, experiment: Experiment, registry: AlgorithmRegistry,
+               versions, rewards, report, skipped: list[str], notes: list[str]) -> list[tuple[Run, Any, dict]]:
+    """Train the job's runs that need it, together; (run, policy, config record) of every run.
+
+    Runs are grouped by what they need (a fresh start, a resume, a replacement), and each
+    group trains in one call; members' results do not depend on their companions.
+    """
+    from apsim.runs.train import train_group
+    from apsim.runs.trained import load_trained_policy
+
+    if not job.learning:
+        return [(run, spec.factory(config, scenario, run.seed), config.model_dump(mode="json")) for run in job.runs]
+    modes: dict[str, list[Run]] = {"fresh": [], "resume": [], "replace": []}
+    for run in job.runs:
+        expected = training_record(spec, config, scenario, steps=experiment.steps, seed=run.seed,
+                                   checkpoint_every=10_000, plugin_versions=versions)
+        status = RunDir(run.train_dir).status(expected)
+        if status == "complete":
+            skipped.append(f"training {run.label}")
+        elif status == "stale" and not run.retrain:
+            raise InputError(f"{run.train_dir}: holds a training of another configuration; rerun with --overwrite")
+        else:
+            modes[{"missing": "fresh", "running": "resume", "stale": "replace"}[status]].append(run)
+    if modes["replace"]:
+        notes.append(f"retrained {', '.join(r.label for r in modes['replace'])}: configuration changed")
+    for mode, members in modes.items():
+        if members:
+            train_group(spec, config, scenario, steps=experiment.steps, seeds=[r.seed for r in members],
+                        outs=[r.train_dir for r in members], resume=mode == "resume", overwrite=mode == "replace",
+                        plugin_versions=versions, progress=report, rewards=rewards)
+    trained = []
+    for run in job.runs:
+        _, policy, config_record, _, _ = load_trained_policy(registry, run.train_dir)
+        trained.append((run, policy, config_record))
+    return trained
+
+
+_PARENT_CHECK_SECONDS = 1.0
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this worker process end when the experiment's process does (even on SIGKILL).
+
+    On Linux the kernel sends SIGKILL when the parent dies (``PR_SET_PDEATHSIG``); everywhere
+    a daemon thread also checks once a second that the parent is still there.
+    """
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(_PARENT_CHECK_SECONDS)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="apsim-parent-watch", daemon=True).start()
+
+
+_WORKER_QUEUE: Any = None
+
+
+def _init_worker(parent_pid: int, queue: Any) -> None:
+    global _WORKER_QUEUE
+    _die_with_parent(parent_pid)
+    _WORKER_QUEUE = queue
+
+
+def _run_in_worker(job: Job, scenario_data: dict, experiment_data: dict, index: int) -> JobOutcome:
+    return run_job(job, scenario_data, experiment_data, None, _WORKER_QUEUE, index)
+
+
 def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: AlgorithmRegistry | None = None,
-            queue: Any = None, index: int = 0, versions: dict[str, str] | None = None) -> JobOutcome:
+            queue: Any = None, index: int = 0, versions: dict[str, str] | None = None,
+            rewards: Any = None) -> JobOutcome:
     """Train (or resume, or skip) and evaluate one job; never raises.
 
-    ``versions`` are the plugin versions recorded with the runs when ``registry`` is given
-    (a worker process without a registry builds its own plugin manager and reads them there).
+    ``versions`` and ``rewards`` are the plugin versions recorded with the runs and the reward
+    registry when ``registry`` is given (a worker process without a registry builds its own
+    plugin manager and takes all three from it).
     """
     started = time.perf_counter()
     skipped: list[str] = []
+    notes: list[str] = []
     try:
-        from apsim.plugins import collect_algorithms, make_plugin_manager, plugin_versions
-        from apsim.training.evaluate_run import evaluate_run
-        from apsim.training.loop import configure_torch
-        from apsim.training.policies import load_trained_policy
-        from apsim.training.run import is_complete, train_run
+        from apsim.agents.loop import configure_torch
+        from apsim.plugins import collect_algorithms, collect_rewards, make_plugin_manager, plugin_versions
+        from apsim.runs.evaluation import evaluate_run
 
         configure_torch(1)
-        pm = None
         if registry is None:
             pm = make_plugin_manager()
-            registry = collect_algorithms(pm)
-        if pm is not None:
-            versions = plugin_versions(pm)
+            registry, rewards, versions = collect_algorithms(pm), collect_rewards(pm), plugin_versions(pm)
         experiment = Experiment.model_validate(experiment_data)
         scenario = Scenario.model_validate(scenario_data)
         spec = registry.get(job.algo)
@@ -152,29 +273,23 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
             if queue is not None:
                 queue.put((index, steps))
 
-        if job.learning:
-            if is_complete(job.train_dir):
-                skipped.append("training")
-            else:
-                train_run(spec, config, scenario, steps=experiment.steps, seed=job.seed, out=job.train_dir,
-                          resume=True, plugin_versions=versions, progress=report)
-            _, policy, config_record, _ = load_trained_policy(registry, job.train_dir)
-        else:
-            policy = spec.factory(config, scenario, job.seed)
-            config_record = config.model_dump(mode="json")
-        for skip_prob, eval_dir in job.evaluations:
-            expected = {"algo": job.algo, "episodes": experiment.evaluation.episodes,
-                        "seed": experiment.evaluation.seed, "skip_prob": skip_prob, "train_seed": job.seed}
-            if evaluation_complete(eval_dir, expected):
-                skipped.append(f"evaluation skip {skip_prob:g}")
-                continue
-            evaluate_run(policy, job.algo, config_record, scenario.with_skip_prob(skip_prob),
-                         episodes=experiment.evaluation.episodes, seed=experiment.evaluation.seed,
-                         out=eval_dir, overwrite=True, run=job.train_dir, plugin_versions=versions,
-                         train_seed=job.seed)
+        policies = _train_job(job, spec, config, scenario, experiment, registry, versions, rewards, report,
+                              skipped, notes)
+        for run, policy, config_record in policies:
+            for skip_prob, eval_dir in run.evaluations:
+                status = RunDir(eval_dir).status(expected_evaluation(run, experiment, scenario, skip_prob))
+                if status == "complete":
+                    skipped.append(f"evaluation {run.label} skip {skip_prob:g}")
+                    continue
+                if status == "stale":
+                    notes.append(f"re-evaluated {run.label} skip {skip_prob:g}: configuration changed")
+                evaluate_run(policy, run.algo, config_record, scenario.with_skip_prob(skip_prob),
+                             episodes=experiment.evaluation.episodes, seed=experiment.evaluation.seed,
+                             out=eval_dir, overwrite=True, run=run.train_dir, plugin_versions=versions,
+                             train_seed=run.seed, rewards=rewards)
         if queue is not None:
             queue.put((index, experiment.steps))
-        return JobOutcome(job, True, seconds=time.perf_counter() - started, skipped=skipped)
+        return JobOutcome(job, True, seconds=time.perf_counter() - started, skipped=skipped, notes=notes)
     except ApsimError as err:
         return JobOutcome(job, False, "; ".join(err.problems), time.perf_counter() - started)
     except Exception as err:
@@ -184,44 +299,91 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
         return JobOutcome(job, False, detail + where, time.perf_counter() - started)
 
 
+EXPERIMENT_RECORD = "experiment.json"
+
+
+def check_output_dir(out: Path, experiment: Experiment, *, overwrite: bool = False) -> None:
+    """Refuse an existing non-empty ``out`` that is not this experiment's (unless ``overwrite``).
+
+    A directory is this experiment's when its ``experiment.json`` names the same experiment.
+    """
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    if overwrite or RunDir(out).is_empty():
+        return
+    record = out / EXPERIMENT_RECORD
+    name = None
+    if record.is_file():
+        import json
+
+        from apsim.inputs import read_small_file
+
+        try:
+            data = json.loads(read_small_file(record).decode("utf-8"))
+            name = data["experiment"]["name"] if data.get("command") == "experiment" else None
+        except (InputError, ValueError, KeyError, TypeError, AttributeError):
+            name = None
+    if name is None:
+        raise InputError(f"--out {out}: not empty and not an apsim experiment's directory; "
+                         "choose another --out, or pass --overwrite to write into it")
+    if name != experiment.name:
+        raise InputError(f"--out {out}: holds experiment {name!r}, not {experiment.name!r}; "
+                         "choose another --out, or pass --overwrite to mix them")
+
+
 def run_experiment(experiment: Experiment, scenario: Scenario, registry: AlgorithmRegistry, out: Path, *,
                    jobs: int = 1, display: Any = None, use_processes: bool | None = None,
-                   plugin_versions: dict[str, str] | None = None) -> list[JobOutcome]:
+                   plugin_versions: dict[str, str] | None = None, rewards: Any = None,
+                   overwrite: bool = False) -> list[JobOutcome]:
     """Run every job, ``jobs`` at a time in worker processes (in-process when ``jobs`` is 1).
 
     ``display`` (optional) gets ``start(jobs)``, ``update(index, steps)`` and
-    ``finish(outcome)`` calls.
+    ``finish(outcome)`` calls. ``out`` must be empty, missing, or this experiment's own
+    directory (``overwrite`` lifts that, and replaces trainings of another configuration).
     """
-    planned = plan_jobs(experiment, scenario, registry, out)  # bad input fails before anything is written
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "experiment.json", {
-        "command": "experiment",
-        "experiment": experiment.model_dump(mode="json"),
-        "scenario": scenario.model_dump(mode="json"),
-        "jobs": [{"algo": j.algo, "seed": j.seed, "train_dir": None if j.train_dir is None else j.train_dir.as_posix(),
-                  "reused": j.reused} for j in planned],
-        "versions": package_versions(plugin_versions),
-    })
-    if display is not None:
-        display.start(planned, experiment.steps)
-    scenario_data, experiment_data = scenario.model_dump(mode="json"), experiment.model_dump(mode="json")
-    in_process = (jobs <= 1) if use_processes is None else not use_processes
-    outcomes: list[JobOutcome] = []
-    if in_process:
-        queue = _LocalQueue(display)
-        for i, job in enumerate(planned):
-            outcome = run_job(job, scenario_data, experiment_data, registry, queue, i, versions=plugin_versions)
-            outcomes.append(outcome)
-            if display is not None:
-                display.finish(i, outcome)
-        return outcomes
+    out = Path(out)
+    check_output_dir(out, experiment, overwrite=overwrite)
+    planned = plan_jobs(experiment, scenario, registry, out, overwrite=overwrite)  # bad input fails before writing
+    experiment_dir = RunDir(out)
+    experiment_dir.prepare(overwrite=True)
+    with experiment_dir.lock():
+        write_json(out / EXPERIMENT_RECORD, {
+            "command": "experiment",
+            "experiment": experiment.model_dump(mode="json"),
+            "scenario": scenario.model_dump(mode="json"),
+            "jobs": [{"algo": j.algo, "seeds": [r.seed for r in j.runs]} for j in planned],
+            "runs": [{"algo": r.algo, "seed": r.seed,
+                      "train_dir": None if r.train_dir is None else r.train_dir.as_posix(),
+                      "reused": r.reused} for j in planned for r in j.runs],
+            "versions": package_versions(plugin_versions),
+        })
+        if display is not None:
+            display.start(planned, experiment.steps)
+        scenario_data, experiment_data = scenario.model_dump(mode="json"), experiment.model_dump(mode="json")
+        in_process = (jobs <= 1) if use_processes is None else not use_processes
+        if in_process:
+            outcomes: list[JobOutcome] = []
+            queue = _LocalQueue(display)
+            for i, job in enumerate(planned):
+                outcome = run_job(job, scenario_data, experiment_data, registry, queue, i, versions=plugin_versions,
+                                  rewards=rewards)
+                outcomes.append(outcome)
+                if display is not None:
+                    display.finish(i, outcome)
+            return outcomes
+        return _run_in_pool(planned, scenario_data, experiment_data, jobs, display)
+
+
+def _run_in_pool(planned: list[Job], scenario_data: dict, experiment_data: dict, jobs: int, display: Any) -> list[JobOutcome]:
+    """The jobs in ``jobs`` spawned worker processes that end when this process ends."""
     context = multiprocessing.get_context("spawn")
-    with context.Manager() as manager, ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        queue = manager.Queue()
-        futures = {pool.submit(run_job, job, scenario_data, experiment_data, None, queue, i): i
+    queue = context.Queue()
+    results: dict[int, JobOutcome] = {}
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_init_worker,
+                             initargs=(os.getpid(), queue)) as pool:
+        futures = {pool.submit(_run_in_worker, job, scenario_data, experiment_data, i): i
                    for i, job in enumerate(planned)}
         pending = set(futures)
-        results: dict[int, JobOutcome] = {}
         while pending:
             done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             _drain(queue, display)
@@ -234,6 +396,7 @@ def run_experiment(experiment: Experiment, scenario: Scenario, registry: Algorit
                 if display is not None:
                     display.finish(i, results[i])
         _drain(queue, display)
+    queue.close()
     return [results[i] for i in range(len(planned))]
 
 

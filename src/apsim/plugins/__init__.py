@@ -9,7 +9,7 @@ from apsim.plugins.manager import (
     make_plugin_manager,
     plugin_versions,
 )
-from apsim.plugins.registry import AlgorithmRegistry, AlgorithmSpec
+from apsim.policy.registry import AlgorithmRegistry, AlgorithmSpec
 
 __all__ = [
     "AUTOLOAD_ENV",

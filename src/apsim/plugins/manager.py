@@ -16,9 +16,9 @@ from importlib.metadata import entry_points
 import pluggy
 
 from apsim import __version__
-from apsim.envs.rewards import REWARDS, RewardRegistry
+from apsim.envs.rewards import RewardRegistry
 from apsim.plugins import hookspecs
-from apsim.plugins.registry import AlgorithmRegistry, AlgorithmSpec, check_registration
+from apsim.policy.registry import AlgorithmRegistry, AlgorithmSpec, check_registration
 
 AUTOLOAD_ENV = "APSIM_DISABLE_PLUGIN_AUTOLOAD"
 
@@ -129,12 +129,14 @@ def collect_algorithms(pm: PluginManager) -> AlgorithmRegistry:
     return registry
 
 
-def collect_rewards(pm: PluginManager, registry: RewardRegistry = REWARDS) -> RewardRegistry:
-    """Add every plugin reward to ``registry`` (by default the one environments use).
+def collect_rewards(pm: PluginManager, registry: RewardRegistry | None = None) -> RewardRegistry:
+    """Every reward the plugins register (the built-ins come from apsim's own plugin), in a new
+    registry (or added to ``registry``). Pass the result to environments and runs.
 
     Registering the very same function under its name again is a no-op, so collecting
     twice is harmless; another function under a taken name is a warning.
     """
+    registry = RewardRegistry() if registry is None else registry
 
     def make_register(plugin: object, plugin_name: str):
         package, _ = pm.origin(plugin)

@@ -3,12 +3,16 @@
 Writes ``comparison.csv`` and ``comparison.md`` (mean ± SD across seeds, ``basal`` first,
 best value of each column in bold), ``paired.csv`` (each algorithm against ``basal`` on the
 same episodes, bootstrap 95 % CI), ``learning_curves.png``, ``mean_bg_grid.png``,
-``agp.png`` and an ``index.md`` that puts them together.
+``agp.png``, an ``index.md`` that puts them together, and ``report.json``, apsim's mark
+that the directory is a report (only such a directory is rewritten without ``--overwrite``). Every file is built from the rows
+in memory; nothing written here is read back.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from collections import defaultdict
 from pathlib import Path
 
@@ -16,10 +20,12 @@ import numpy as np
 
 from apsim import __version__
 from apsim.artifacts import plots
-from apsim.artifacts.io import write_csv, write_text
+from apsim.artifacts.io import format_value, write_csv, write_json, write_text
 from apsim.errors import InputError
-from apsim.report.collect import EvaluationRun, TrainingRun, collect_runs
+from apsim.inputs import read_small_file
+from apsim.report.collect import EvaluationRun, TrainingRun, collect_runs, incomplete_runs
 from apsim.report.tables import (
+    PAIRED_COLUMNS,
     PAIRED_METRICS,
     algorithm_rank,
     best_values,
@@ -32,8 +38,20 @@ STUDY_COLUMNS = ("tir_mean_trace", "tar_mean_trace", "tbr_mean_trace", "mu", "si
 CONSENSUS_COLUMNS = ("tir_mean", "titr_mean", "tbr70_mean", "tbr54_mean", "tar180_mean", "tar250_mean",
                      "mean_bg_mean", "sd_bg_mean", "cv_mean", "gmi_mean", "lbgi_mean", "hbgi_mean",
                      "basal_mean_mean", "sigma_a_mean", "tdi_U_day_mean", "severe_hypo_episodes")
+REPORT_RECORD = "report.json"
+"""apsim's mark on a report directory: only a directory holding it may be rewritten."""
 REPORT_FILES = ("index.md", "comparison.csv", "comparison.md", "paired.csv", "learning_curves.png",
                 "mean_bg_grid.png", "agp.png")
+FIGURE_CAPTIONS = (("learning_curves.png", "Learning curves"), ("mean_bg_grid.png", "Mean BG"),
+                   ("agp.png", "Ambulatory glucose profile"))
+
+
+_MARKDOWN_SPECIAL = str.maketrans({c: "\\" + c for c in "\\`*_{}[]()#+!|~"} | {"<": "&lt;", ">": "&gt;", "&": "&amp;"})
+
+
+def md_escape(text: object) -> str:
+    """``text`` as literal Markdown text: no emphasis, links, table cells or HTML from data."""
+    return " ".join(str(text).split()).translate(_MARKDOWN_SPECIAL)
 
 
 def _cell(row: dict, name: str, best: dict[tuple[float, str], float]) -> str:
@@ -49,9 +67,42 @@ def markdown_table(rows: list[dict], columns: tuple[str, ...], best: dict[tuple[
     head = "| algo | skip | n | " + " | ".join(columns) + " |"
     rule = "|" + "---|" * (3 + len(columns))
     body = [
-        f"| {r['algo']} | {float(r['skip_prob']):g} | {r['n_seeds']} | " + " | ".join(_cell(r, c, best) for c in columns) + " |"
+        f"| {md_escape(r['algo'])} | {float(r['skip_prob']):g} | {r['n_seeds']} | " + " | ".join(_cell(r, c, best) for c in columns) + " |"
         for r in rows
     ]
+    return "\n".join([head, rule, *body])
+
+
+def comparison_markdown(rows: list[dict], level: int = 1) -> str:
+    """The comparison tables under a heading of ``level`` (1 in comparison.md, 2 in index.md)."""
+    best = best_values(rows)
+    h, sub = "#" * level, "#" * (level + 1)
+    return (
+        f"{h} Comparison\n\nMean ± SD across training seeds (n = number of seeds). Best value of each column in bold "
+        f"among the rows of the same skip probability (for mean glucose and GMI: closest to 108 mg/dL). "
+        f"Insulin columns are not ranked.\n\n"
+        f"{sub} Source-study metrics (mean trace, first 14 episodes)\n\n{markdown_table(rows, STUDY_COLUMNS, best)}\n\n"
+        f"{sub} Consensus metrics (per-episode means)\n\n{markdown_table(rows, CONSENSUS_COLUMNS, best)}\n"
+    )
+
+
+def _as_stored(value: object) -> float:
+    """``value`` as paired.csv stores it (6 significant digits), so that the index and the CSV
+    round alike: formatting the unrounded value to 2 decimals can differ in the last digit."""
+    return float(format_value(value))
+
+
+def paired_markdown(rows: list[dict]) -> str:
+    """The paired rows as a markdown table: difference [95 % CI] of each paired metric."""
+    head = "| algo | skip | n | " + " | ".join(f"Δ{m} [95 % CI]" for m in PAIRED_METRICS) + " |"
+    rule = "|" + "---|" * (3 + len(PAIRED_METRICS))
+    body = []
+    for r in rows:
+        cells = []
+        for m in PAIRED_METRICS:
+            d, lo, hi = (_as_stored(r[f"{m}_{p}"]) for p in ("diff", "ci_low", "ci_high"))
+            cells.append("–" if math.isnan(d) else f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
+        body.append(f"| {md_escape(r['algo'])} | {_as_stored(r['skip_prob']):g} | {r['n_seeds']} | " + " | ".join(cells) + " |")
     return "\n".join([head, rule, *body])
 
 
@@ -82,31 +133,26 @@ def build_report(
     experiment, its own order), then any others by name.
     """
     out = Path(out)
-    if out.is_dir() and any(out.iterdir()) and not (out / "index.md").exists() and not overwrite:
-        raise InputError(f"output directory {out} is not empty and holds no report; pass --overwrite")
+    check_report_dir(out, overwrite=overwrite)
     evaluations, trainings = collect_runs(folders)
-    out.mkdir(parents=True, exist_ok=True)
+    left_out = incomplete_runs(folders)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"--out {out}: cannot create it ({err.strerror or type(err).__name__})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise InputError(f"--out {out}: not writable")
     written: dict[str, Path] = {}
     title = title or "apsim report"
 
     rows = comparison_rows(evaluations, order) if evaluations else []
+    paired: list[dict] = []
     if rows:
         header = list(rows[0])
         written["comparison.csv"] = write_csv(out / "comparison.csv", header, [[r[h] for h in header] for r in rows])
-        best = best_values(rows)
-        md = (
-            f"# Comparison\n\nMean ± SD across training seeds (n = number of seeds). Best value of each column in bold "
-            f"among the rows of the same skip probability (for mean glucose and GMI: closest to 108 mg/dL). "
-            f"Insulin columns are not ranked.\n\n"
-            f"## Source-study metrics (mean trace, first 14 episodes)\n\n{markdown_table(rows, STUDY_COLUMNS, best)}\n\n"
-            f"## Consensus metrics (per-episode means)\n\n{markdown_table(rows, CONSENSUS_COLUMNS, best)}\n"
-        )
-        written["comparison.md"] = write_text(out / "comparison.md", md)
+        written["comparison.md"] = write_text(out / "comparison.md", comparison_markdown(rows))
         paired = paired_rows(evaluations, order=order)
-        paired_header = ["algo", "skip_prob", "n_seeds", "n_episodes"] + [
-            f"{m}_{part}" for m in PAIRED_METRICS for part in ("diff", "ci_low", "ci_high")
-        ]
-        written["paired.csv"] = write_csv(out / "paired.csv", paired_header, [[r[h] for h in paired_header] for r in paired])
+        written["paired.csv"] = write_csv(out / "paired.csv", PAIRED_COLUMNS, [[r[h] for h in PAIRED_COLUMNS] for r in paired])
         panels = _glucose_panels(evaluations, order)
         written["mean_bg_grid.png"] = plots.plot_mean_bg_grid(out / "mean_bg_grid.png", panels, f"{title}: mean BG ± 1 SD")
         written["agp.png"] = plots.plot_agp(out / "agp.png", panels, f"{title}: ambulatory glucose profile")
@@ -114,40 +160,58 @@ def build_report(
         written["learning_curves.png"] = plots.plot_learning_curves(
             out / "learning_curves.png", _curves(trainings, order), f"{title}: training returns"
         )
-    written["index.md"] = write_text(out / "index.md", _index(title, folders, rows, evaluations, trainings, written, out))
+    figures = [(name, caption) for name, caption in FIGURE_CAPTIONS if name in written]
+    index = index_markdown(title, len(evaluations), len(trainings), rows, paired, figures,
+                           [_relative(p, folders) for p in left_out])
+    written["index.md"] = write_text(out / "index.md", index)
+    written[REPORT_RECORD] = write_json(out / REPORT_RECORD,
+                                        {"command": "report", "title": title, "files": sorted([*written, REPORT_RECORD])})
     return written
 
 
-def _index(title, folders, rows, evaluations, trainings, written, out) -> str:
-    parts = [f"# {title}", "", f"Built by apsim {__version__} from saved CSVs of {len(evaluations)} evaluation(s) "
-             f"and {len(trainings)} training run(s).", ""]
+def check_report_dir(out: Path, *, overwrite: bool = False) -> None:
+    """Refuse ``out`` unless it is missing, empty, or a report apsim wrote (its ``report.json``)."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    if overwrite or not out.is_dir() or not any(out.iterdir()):
+        return
+    marker = out / REPORT_RECORD
+    try:
+        ours = json.loads(read_small_file(marker).decode("utf-8")).get("command") == "report"
+    except (InputError, ValueError, AttributeError):
+        ours = False
+    if not ours:
+        raise InputError(f"--out {out}: not empty and not a report apsim wrote; choose another --out, "
+                         "or pass --overwrite to write into it")
+
+
+def _relative(path: Path, folders: list[Path]) -> str:
+    for folder in folders:
+        try:
+            return Path(path).relative_to(folder).as_posix()
+        except ValueError:
+            continue
+    return Path(path).as_posix()
+
+
+def index_markdown(
+    title: str, n_evaluations: int, n_trainings: int, rows: list[dict], paired: list[dict],
+    figures: list[tuple[str, str]], left_out: list[str] = (),
+) -> str:
+    """index.md: the comparison tables, the paired table, the ``(file, caption)`` figures and
+    the runs left out because they did not finish."""
+    parts = [f"# {md_escape(title)}", "", f"Built by apsim {__version__} from saved CSVs of {n_evaluations} evaluation(s) "
+             f"and {n_trainings} training run(s).", ""]
     if rows:
-        parts += [(out / "comparison.md").read_text(encoding="utf-8").replace("# Comparison", "## Comparison", 1)
-                  .replace("\n## ", "\n### "), ""]
-        header, body = _paired_markdown(out / "paired.csv")
-        if body:
-            parts += ["## Paired against basal", "",
-                      "Mean per-episode difference (algorithm − basal, percentage points) on the same evaluation "
-                      "episodes, with a bootstrap 95 % CI.", "", header, *body, ""]
-    for name, caption in (("learning_curves.png", "Learning curves"), ("mean_bg_grid.png", "Mean BG"),
-                          ("agp.png", "Ambulatory glucose profile")):
-        if name in written:
-            parts += [f"## {caption}", "", f"![{caption}]({name})", ""]
+        parts += [comparison_markdown(rows, level=2), ""]
+    if paired:
+        parts += ["## Paired against basal", "",
+                  "Mean per-episode difference (algorithm − basal, percentage points) on the same evaluation "
+                  "episodes, with a bootstrap 95 % CI.", "", paired_markdown(paired), ""]
+    for name, caption in figures:
+        parts += [f"## {caption}", "", f"![{caption}]({name})", ""]
+    if left_out:
+        parts += ["## Left out", "", f"{len(left_out)} run(s) did not finish (a training in progress or "
+                  "stopped, or files missing) and are not in this report:", "",
+                  *(f"- {md_escape(p)}" for p in left_out), ""]
     return "\n".join(parts)
-
-
-def _paired_markdown(path: Path) -> tuple[str, list[str]]:
-    from apsim.artifacts.io import read_csv
-
-    header, rows = read_csv(path)
-    head = "| algo | skip | n | " + " | ".join(f"Δ{m} [95 % CI]" for m in PAIRED_METRICS) + " |"
-    rule = "|" + "---|" * (3 + len(PAIRED_METRICS))
-    body = []
-    for row in rows:
-        r = dict(zip(header, row, strict=True))
-        cells = []
-        for m in PAIRED_METRICS:
-            d, lo, hi = (float(r[f"{m}_{p}"]) for p in ("diff", "ci_low", "ci_high"))
-            cells.append("–" if math.isnan(d) else f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
-        body.append(f"| {r['algo']} | {float(r['skip_prob']):g} | {r['n_seeds']} | " + " | ".join(cells) + " |")
-    return head + "\n" + rule, body

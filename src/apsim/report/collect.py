@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+import csv
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,6 +10,8 @@ import numpy as np
 
 from apsim.artifacts.io import read_csv
 from apsim.errors import InputError
+from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord
+from apsim.scenario import Scenario
 
 
 @dataclass
@@ -23,12 +25,33 @@ class EvaluationRun:
     eval_seed: int
     summary: dict[str, float]
     episodes: dict[str, np.ndarray]
+    minutes: int = 0
 
     def bg_episodes(self) -> np.ndarray:
-        """Plasma glucose [mg/dL] per episode and minute, (episodes, minutes), from bg.csv."""
-        table = np.loadtxt(self.path / "bg.csv", delimiter=",", skiprows=1, usecols=(0, 1, 2))
-        n = int(table[:, 0].max()) + 1
-        return table[:, 2].reshape(n, -1)
+        """Plasma glucose [mg/dL] per episode and minute, (episodes, minutes), from bg.csv.
+
+        The file must hold every minute of every episode its record names; anything else
+        (a truncated or foreign file) is an InputError naming it.
+        """
+        path = self.path / RunDir.BG
+        n = len(self.episodes["episode"])
+        try:
+            with open(path, encoding="utf-8") as handle:
+                header = handle.readline().strip().split(",")
+                if not {"episode", "minute", "bg_mgdl"} <= set(header):
+                    raise InputError(f"{path}: missing column(s) episode, minute or bg_mgdl")
+                table = np.loadtxt(handle, delimiter=",", ndmin=2,
+                                   usecols=[header.index(c) for c in ("episode", "minute", "bg_mgdl")])
+        except (OSError, ValueError) as err:
+            raise InputError(f"{path}: unreadable or not numeric ({type(err).__name__})") from None
+        if table.shape[0] != n * self.minutes:
+            raise InputError(f"{path}: {table.shape[0]} rows, but its run has {n} episodes × {self.minutes} minutes "
+                             f"= {n * self.minutes}; the file is truncated or not this run's")
+        expected_episode = np.repeat(np.arange(n), self.minutes)
+        expected_minute = np.tile(np.arange(self.minutes), n)
+        if not (np.array_equal(table[:, 0], expected_episode) and np.array_equal(table[:, 1], expected_minute)):
+            raise InputError(f"{path}: episode and minute columns are not in the order apsim writes them")
+        return table[:, 2].reshape(n, self.minutes)
 
 
 @dataclass
@@ -42,74 +65,109 @@ class TrainingRun:
     returns: np.ndarray
 
 
-def _config(path: Path) -> dict:
+def _numeric_table(path: Path, required: tuple[str, ...] = ()) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a CSV apsim wrote; an empty, short or foreign file is an InputError."""
     try:
-        data = json.loads((path / "config.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        raise InputError(f"{path / 'config.json'}: missing or unreadable") from None
-    if not isinstance(data, dict):
-        raise InputError(f"{path / 'config.json'}: not an apsim configuration")
-    return data
+        header, rows = read_csv(path)
+    except (OSError, UnicodeDecodeError, csv.Error):
+        raise InputError(f"{path}: missing or unreadable") from None
+    except StopIteration:
+        raise InputError(f"{path}: empty") from None
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)}")
+    if any(len(row) != len(header) for row in rows):
+        raise InputError(f"{path}: a row has {min(len(r) for r in rows)} or more cells where the header has {len(header)}")
+    return header, rows
 
 
-def _numeric_columns(header: list[str], rows: list[list[str]]) -> dict[str, np.ndarray]:
+def _numeric_columns(path: Path, header: list[str], rows: list[list[str]], text: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     columns = {}
     for j, name in enumerate(header):
+        if name in text:
+            continue
         try:
             columns[name] = np.array([float(row[j]) for row in rows])
         except ValueError:
-            continue
+            raise InputError(f"{path}: column {name!r} is not numeric") from None
     return columns
 
 
-def read_evaluation(path: Path) -> EvaluationRun:
-    config = _config(path)
-    header, rows = read_csv(path / "summary.csv")
+def read_evaluation(path: Path, record: EvaluationRecord | None = None) -> EvaluationRun:
+    run = RunDir(path)
+    record = record or run.read_record()
+    if not isinstance(record, EvaluationRecord):
+        raise InputError(f"{run / RunDir.CONFIG}: a training run, not an evaluation")
+    summary_path = run / RunDir.SUMMARY
+    header, rows = _numeric_table(summary_path, ("algo", "skip_prob"))
     if len(rows) != 1:
-        raise InputError(f"{path / 'summary.csv'}: expected exactly one row")
+        raise InputError(f"{summary_path}: expected exactly one row, found {len(rows)}")
     raw = dict(zip(header, rows[0], strict=True))
-    summary = {k: float(v) for k, v in raw.items() if k not in ("algo", "scenario")}
-    ep_header, ep_rows = read_csv(path / "episodes.csv")
-    train_seed = config.get("train_seed")
+    summary = {k: float(v[0]) for k, v in _numeric_columns(summary_path, header, rows, ("algo", "scenario")).items()}
+    episodes_path = run / RunDir.EPISODES
+    ep_header, ep_rows = _numeric_table(episodes_path, ("episode",))
+    if len(ep_rows) != record.episodes:
+        raise InputError(f"{episodes_path}: {len(ep_rows)} rows, but its run has {record.episodes} episodes")
+    try:
+        minutes = Scenario.model_validate(record.scenario).duration_min
+    except ValueError:
+        raise InputError(f"{run / RunDir.CONFIG}: the recorded scenario is not valid") from None
     return EvaluationRun(
         path=path,
         algo=raw["algo"],
         skip_prob=float(raw["skip_prob"]),
-        train_seed=None if train_seed is None else int(train_seed),
-        eval_seed=int(config.get("seed", 0)),
+        train_seed=record.train_seed,
+        eval_seed=record.seed,
         summary=summary,
-        episodes=_numeric_columns(ep_header, ep_rows),
+        episodes=_numeric_columns(episodes_path, ep_header, ep_rows),
+        minutes=minutes,
     )
 
 
-def read_training(path: Path) -> TrainingRun:
-    config = _config(path)
-    header, rows = read_csv(path / "learning_curve.csv")
-    columns = _numeric_columns(header, rows)
-    return TrainingRun(path, str(config.get("algo", path.name)), int(config.get("seed", 0)),
-                       columns.get("step", np.zeros(0)), columns.get("return", np.zeros(0)))
+def read_training(path: Path, record: TrainingRecord | None = None) -> TrainingRun:
+    run = RunDir(path)
+    record = record or run.read_training_record()
+    curve = run.read_curve()
+    if record.episodes is not None and len(curve["step"]) != record.episodes:
+        raise InputError(f"{run / RunDir.CURVE}: {len(curve['step'])} rows, but its run finished "
+                         f"{record.episodes} episodes")
+    return TrainingRun(path, record.algo, record.seed, np.asarray(curve["step"]), np.asarray(curve["return"]))
 
 
-def collect_runs(folders: list[Path]) -> tuple[list[EvaluationRun], list[TrainingRun]]:
-    """Every evaluation (summary.csv) and training run (learning_curve.csv) under ``folders``.
-
-    Training runs still in progress (``status: running`` in their config.json) are left out.
-    """
-    evaluations, trainings = [], []
+def _records(folders: list[Path]):
+    """(path, record) of every run directory under ``folders``, each once."""
     seen: set[Path] = set()
     for folder in folders:
         folder = Path(folder)
         if not folder.is_dir():
             raise InputError(f"{folder}: not a directory")
-        for marker in sorted(folder.rglob("config.json")):
+        for marker in sorted(folder.rglob(RunDir.CONFIG)):
             run = marker.parent.resolve()
             if run in seen:
                 continue
             seen.add(run)
-            if (run / "summary.csv").is_file() and (run / "episodes.csv").is_file():
-                evaluations.append(read_evaluation(marker.parent))
-            elif (run / "learning_curve.csv").is_file() and _config(run).get("status") != "running":
-                trainings.append(read_training(marker.parent))  # unfinished runs would cut the curves short
+            yield marker.parent, RunDir(marker.parent).read_record()
+
+
+def collect_runs(folders: list[Path]) -> tuple[list[EvaluationRun], list[TrainingRun]]:
+    """Every evaluation and finished training run under ``folders``.
+
+    Training runs still in progress (or stopped) are left out (their curves would be cut
+    short); :func:`incomplete_runs` lists them.
+    """
+    evaluations, trainings = [], []
+    for path, record in _records(folders):
+        if isinstance(record, EvaluationRecord):
+            if RunDir(path).status() == "complete":
+                evaluations.append(read_evaluation(path, record))
+        elif RunDir(path).status() == "complete":
+            trainings.append(read_training(path, record))
     if not evaluations and not trainings:
         raise InputError(f"no evaluation or training runs found under {', '.join(str(f) for f in folders)}")
     return evaluations, trainings
+
+
+def incomplete_runs(folders: list[Path]) -> list[Path]:
+    """Run directories under ``folders`` that did not finish (a training in progress or
+    stopped, or a run whose files are missing)."""
+    return [path for path, _ in _records(folders) if RunDir(path).status() != "complete"]

@@ -27,6 +27,9 @@ for _name in SUMMARY_COLUMNS:
 _TARGETS = {"mu": TARGET_MGDL, "mean_bg_mean": TARGET_MGDL, "gmi_mean": 3.31 + 0.02392 * TARGET_MGDL}
 
 PAIRED_METRICS = ("tir", "tbr70", "tar180")
+#: The columns of a :func:`paired_rows` row, in the order paired.csv writes them.
+PAIRED_COLUMNS = ("algo", "skip_prob", "n_seeds", "n_episodes",
+                  *(f"{m}_{part}" for m in PAIRED_METRICS for part in ("diff", "ci_low", "ci_high")))
 
 
 def algorithm_rank(order: list[str] | None = None):

@@ -11,7 +11,9 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from apsim.errors import InputError, validation_problems
+from apsim.inputs import read_small_file
 from apsim.scenario.models import Scenario
+from apsim.scenario.parsing import DocumentError, parse_toml, parse_yaml
 
 DEFAULT_SCENARIO = "thesis"
 _Model = TypeVar("_Model", bound=BaseModel)
@@ -26,26 +28,27 @@ def builtin_names() -> list[str]:
 def read_mapping(path: Path) -> dict[str, Any]:
     """The top-level mapping of a YAML or TOML file, or an :class:`InputError` saying why not.
 
-    YAML is read with ``yaml.safe_load``, so tags that would build Python objects are errors.
+    The file must be a regular file of at most 1 MiB (:func:`apsim.inputs.read_small_file`),
+    so a FIFO, a device or a huge file is refused before it is read. YAML is read with
+    ``yaml.safe_load``'s semantics, so tags that would build Python objects are errors, and
+    with the limits of :mod:`apsim.scenario.parsing`: aliases, depth, duplicate keys.
     """
-    try:
-        raw = path.read_bytes()
-    except OSError as err:
-        raise InputError(f"{path}: cannot read file ({err.strerror or err})") from None
+    path = Path(path)
+    raw = read_small_file(path)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text file (invalid UTF-8)") from None
+    is_toml = path.suffix.lower() == ".toml"
     try:
-        if path.suffix.lower() == ".toml":
-            data = tomllib.loads(text)
-        else:
-            data = yaml.safe_load(text)
+        data = parse_toml(text) if is_toml else parse_yaml(text)
+    except DocumentError as err:
+        raise InputError(f"{path}: {err}") from None
     except RecursionError:
         raise InputError(f"{path}: nested too deeply to be a scenario file") from None
     except (yaml.YAMLError, tomllib.TOMLDecodeError, ValueError) as err:
         detail = " ".join(str(err).split())
-        raise InputError(f"{path}: not valid {'TOML' if path.suffix.lower() == '.toml' else 'YAML'}: {detail}") from None
+        raise InputError(f"{path}: not valid {'TOML' if is_toml else 'YAML'}: {detail}") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: the top level must be a mapping of keys to values")
     return data
@@ -59,20 +62,26 @@ def validate_model(model: type[_Model], data: dict[str, Any], source: str) -> _M
         raise InputError(*(f"• {line}" for line in validation_problems(err))) from None
 
 
+def _exists(path: Path) -> bool:
+    """Whether anything is at ``path``; a name the OS cannot even look up counts as missing."""
+    try:
+        return path.exists()
+    except (OSError, ValueError):
+        return False
+
+
 def load_scenario(source: str | Path | None = None) -> Scenario:
     """A scenario from a file path, a built-in name, or the default (``thesis``) when None."""
     if source is None:
         source = DEFAULT_SCENARIO
     path = Path(source)
-    if not path.exists() and str(source) in builtin_names():
+    if not _exists(path) and str(source) in builtin_names():
         path = Path(str(resources.files("apsim.scenario") / "builtin" / f"{source}.yaml"))
-    elif not path.exists():
+    elif not _exists(path):
         raise InputError(
             f"scenario {str(source)!r} is neither a file nor a built-in scenario "
             f"(built-in: {', '.join(builtin_names())})"
         )
-    if path.is_dir():
-        raise InputError(f"{path}: is a directory, not a scenario file")
     return validate_model(Scenario, read_mapping(path), str(path))
 
 

@@ -2,21 +2,82 @@
 
 Units: glucose mg/dL, insulin rates mU/min, carbohydrates g, times in minutes (meal times as
 HH:MM clock times from the start of the episode, which starts at 00:00).
+
+Every number is checked in three layers: booleans are refused (YAML's ``true`` is not 1 kg),
+then the type's own constraints (finite; positive where zero means nothing), then the
+plausible range of :data:`apsim.scenario.bounds.BOUNDS`. Numeric strings are still read as
+numbers, because PyYAML (YAML 1.1) reads an exponent without a dot, ``1e-3``, as a string.
+Cross-field checks follow: the patient must have a steady state at the glucose reference that
+the pump can hold, and meal shifts must keep meals near their scheduled time.
 """
 
 from __future__ import annotations
 
+import math
 import re
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+import numpy as np
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, ValidationInfo
+from pydantic import field_validator, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
-from apsim.sim.params import PARAMETER_NAMES
+from apsim.scenario.bounds import BOUNDS, Bound
+from apsim.sim.model import REFERENCE_MGDL, optimal_basal
+from apsim.sim.params import PARAMETER_NAMES, PatientParameters
 
 _HHMM = re.compile(r"([01][0-9]|2[0-3]):([0-5][0-9])")
 
-PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-Probability = Annotated[float, Field(ge=0, le=1)]
+
+def _not_bool(value: object) -> object:
+    """Refuse ``true``/``false`` where a number belongs (pydantic would read them as 1 and 0)."""
+    if isinstance(value, bool):
+        raise PydanticCustomError(
+            "bool_not_number", "Input should be a number, not a boolean ({value})", {"value": str(value).lower()}
+        )
+    return value
+
+
+def _out_of_bounds(problem: str) -> PydanticCustomError:
+    return PydanticCustomError("out_of_bounds", "{problem}", {"problem": problem})
+
+
+def _within(bound: Bound):
+    def check(value: float) -> float:
+        problem = bound.problem(value)
+        if problem:
+            raise _out_of_bounds(problem)
+        return value
+
+    return AfterValidator(check)
+
+
+def number(key: str, kind: type = float, **constraints: Any) -> Any:
+    """The annotated type of the bounded number ``key`` of :data:`BOUNDS`.
+
+    Booleans are refused, then ``constraints`` (a float must be finite) apply, then the range.
+    """
+    bound = BOUNDS[key]
+    if kind is float:
+        constraints.setdefault("allow_inf_nan", False)
+    schema = {"minimum": bound.low, "maximum": bound.high}
+    return Annotated[kind, Field(json_schema_extra=schema, **constraints), BeforeValidator(_not_bool), _within(bound)]
+
+
+def count(key: str) -> dict[str, int]:
+    """``min_length``/``max_length`` of the list ``key`` from the ``len(key)`` entry of :data:`BOUNDS`."""
+    bound = BOUNDS[f"len({key})"]
+    return {"min_length": int(bound.low), "max_length": int(bound.high)}
+
+
+def _problems(title: str, errors: list[tuple[tuple, str, object]]) -> ValidationError:
+    """One validation error per (location, message, input), located under the current field."""
+    return ValidationError.from_exception_data(
+        title, [InitErrorDetails(type=_out_of_bounds(message), loc=loc, input=value) for loc, message, value in errors]
+    )
+
+
+Probability = Annotated[float, Field(ge=0, le=1), BeforeValidator(_not_bool)]
 
 
 class _Strict(BaseModel):
@@ -26,27 +87,69 @@ class _Strict(BaseModel):
 class Patient(_Strict):
     """The simulated patient: body weight and optional overrides of model parameters."""
 
-    weight_kg: PositiveFloat = 70.0
-    params: dict[str, PositiveFloat] = Field(
-        default_factory=dict, description="Overrides of Hovorka parameters by name, in their own units."
+    weight_kg: number("patient.weight_kg", gt=0) = 70.0
+    params: dict[str, Annotated[float, Field(gt=0, allow_inf_nan=False), BeforeValidator(_not_bool)]] = Field(
+        default_factory=dict,
+        description="Overrides of Hovorka parameters by name, in their own units (EGP0, F01 in mmol/min and "
+        "V_G, V_I in L for this patient; their plausible ranges are per kg of weight_kg).",
+        json_schema_extra={"propertyNames": {"enum": list(PARAMETER_NAMES)}},
     )
 
     @field_validator("params")
     @classmethod
-    def _known_params(cls, value: dict[str, float]) -> dict[str, float]:
+    def _known_plausible_params(cls, value: dict[str, float], info: ValidationInfo) -> dict[str, float]:
         unknown = sorted(set(value) - set(PARAMETER_NAMES))
         if unknown:
             raise ValueError(
                 f"unknown model parameter(s) {', '.join(unknown)}; known: {', '.join(PARAMETER_NAMES)}"
             )
+        weight = info.data.get("weight_kg")
+        errors = []
+        for name, override in value.items():
+            bound = BOUNDS[f"patient.params.{name}"]
+            if bound.per_kg and weight is None:
+                continue  # the weight itself is invalid and reported
+            problem = bound.problem(override, weight)
+            if problem:
+                errors.append(((name,), problem, override))
+        if errors:
+            raise _problems("Patient", errors)
         return value
+
+    @model_validator(mode="after")
+    def _has_steady_state(self) -> Patient:
+        """The simulator starts every episode at the steady state under b*; it must exist."""
+        try:
+            b_star = self.optimal_basal_mU_min
+        except ValueError as err:
+            b_star, reason = math.nan, str(err)
+        else:
+            reason = "these parameters give no positive optimal basal rate b*"
+        if not (math.isfinite(b_star) and b_star > 0):
+            p = PatientParameters.from_weights(self.weight_kg, self.params)
+            raise _problems("Patient", [(
+                ("params",),
+                f"{reason} (here EGP0 = {p.EGP0[0]:.4g} mmol/min, F01 = {p.F01[0]:.4g} mmol/min, "
+                f"glucose reference {REFERENCE_MGDL:g} mg/dL)",
+                self.params,
+            )])
+        return self
+
+    @property
+    def optimal_basal_mU_min(self) -> float:
+        """This patient's optimal basal rate b* [mU/min] (SPEC §1)."""
+        with np.errstate(all="ignore"):
+            return float(optimal_basal(PatientParameters.from_weights(self.weight_kg, self.params))[0])
 
 
 class Meal(_Strict):
     """One daily meal: a clock time and its nominal carbohydrate amount."""
 
-    time: str = Field(description="Clock time HH:MM (00:00-23:59).")
-    carbs_g: PositiveFloat
+    time: str = Field(
+        description="Clock time HH:MM (00:00-23:59). It must fall inside the episode; its repeats on later "
+        "days may fall past the end and are then dropped."
+    )
+    carbs_g: number("meals.daily.carbs_g", gt=0)
 
     @field_validator("time", mode="before")
     @classmethod
@@ -78,18 +181,26 @@ class Meals(_Strict):
             Meal(time="12:00", carbs_g=80),
             Meal(time="18:00", carbs_g=60),
             Meal(time="22:00", carbs_g=30),
-        ]
+        ],
+        **count("meals.daily"),
     )
-    carbs_noise_g: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 20.0
-    time_shifts_min: list[int] = Field(default_factory=lambda: [-30, 0, 30], min_length=1)
-    duration_min: Annotated[int, Field(ge=1)] = 1
+    carbs_noise_g: number("meals.carbs_noise_g") = 20.0
+    time_shifts_min: list[number("meals.time_shifts_min", int)] = Field(
+        default_factory=lambda: [-30, 0, 30],
+        **count("meals.time_shifts_min"),
+        description="Each meal is moved by one of these shifts [min], drawn per meal. A shift moves the "
+        "patient's meal earlier or later, by at most 3 h (a larger move is another meal: list it in daily), "
+        "so a meal is only ever lost at the edges of the episode: moved before 00:00 of day 1, or past "
+        "the end (SPEC §2: day 2's lunch of the 36 h study happens only when moved to 11:30).",
+    )
+    duration_min: number("meals.duration_min", int) = 1
 
 
 class Bolus(_Strict):
     """The patient's meal boluses: carb counting with error, and forgotten boluses."""
 
-    carb_ratio_g_per_U: PositiveFloat = 30.0
-    carb_error: Annotated[float, Field(ge=0, lt=1)] = 0.3
+    carb_ratio_g_per_U: number("bolus.carb_ratio_g_per_U") = 30.0
+    carb_error: Annotated[float, Field(ge=0, lt=1), BeforeValidator(_not_bool)] = 0.3
     skip_prob: Probability = 0.0
 
 
@@ -102,19 +213,19 @@ class Sensor(_Strict):
 class Pump(_Strict):
     """The insulin pump; basal rates are clipped to [0, max_basal_mU_min]."""
 
-    max_basal_mU_min: PositiveFloat = 100.0
+    max_basal_mU_min: number("pump.max_basal_mU_min", gt=0) = 100.0
 
 
 class Control(_Strict):
     """The decision problem: step length, observation history, and the action set."""
 
-    step_min: Annotated[int, Field(ge=1)] = 30
-    bg_history_min: Annotated[int, Field(ge=1)] = 30
-    action_history: Annotated[int, Field(ge=0)] = 4
-    actions: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] = Field(
+    step_min: number("control.step_min", int, ge=1) = 30
+    bg_history_min: number("control.bg_history_min", int, ge=1) = 30
+    action_history: number("control.action_history", int, ge=0) = 4
+    actions: list[number("control.actions", ge=0)] = Field(
         default_factory=lambda: [0.0, 1.0, 3.0],
-        min_length=1,
         description="Discrete actions as multiples of the patient's optimal basal rate b*.",
+        **count("control.actions"),
     )
 
 
@@ -122,10 +233,10 @@ class Reward(_Strict):
     """Reward function by name (see ``apsim.envs.rewards``) and the out-of-range penalty."""
 
     kind: str = Field(default="gaussian", min_length=1)
-    target_mgdl: PositiveFloat = 108.0
-    sigma_mgdl: PositiveFloat = 30.0
-    range_mgdl: tuple[PositiveFloat, PositiveFloat] = (70.0, 180.0)
-    penalty: Annotated[float, Field(allow_inf_nan=False)] = -1000.0
+    target_mgdl: number("reward.target_mgdl", gt=0) = 108.0
+    sigma_mgdl: number("reward.sigma_mgdl", gt=0) = 30.0
+    range_mgdl: tuple[number("reward.range_mgdl", gt=0), number("reward.range_mgdl", gt=0)] = (70.0, 180.0)
+    penalty: number("reward.penalty") = -1000.0
     terminate: bool = Field(default=True, description="End the episode on an out-of-range step (training only).")
 
     @field_validator("range_mgdl")
@@ -140,7 +251,7 @@ class Scenario(_Strict):
     """A complete simulation scenario (SPEC §2)."""
 
     name: str = Field(min_length=1)
-    duration_min: Annotated[int, Field(ge=1)] = 2160
+    duration_min: number("duration_min", int, ge=1) = 2160
     patient: Patient = Field(default_factory=Patient)
     meals: Meals = Field(default_factory=Meals)
     bolus: Bolus = Field(default_factory=Bolus)
@@ -153,6 +264,40 @@ class Scenario(_Strict):
     def _whole_steps(self) -> Scenario:
         if self.duration_min % self.control.step_min:
             raise ValueError("duration_min must be a whole number of control steps (control.step_min)")
+        return self
+
+    @model_validator(mode="after")
+    def _runnable(self) -> Scenario:
+        """Cross-field checks, all reported at once: every scheduled meal falls inside the
+        episode, the largest meal bolus is one a pump gives, and the pump can give b*."""
+        errors = [
+            (
+                ("meals", "daily", i, "time"),
+                f"the {meal.time} meal is scheduled after the end of the {self.duration_min}-min episode, "
+                f"so it would never be eaten",
+                meal.time,
+            )
+            for i, meal in enumerate(self.meals.daily)
+            if meal.minute_of_day >= self.duration_min
+        ]
+        if self.meals.daily:
+            carbs = max(meal.carbs_g for meal in self.meals.daily)
+            noise, error, ratio = self.meals.carbs_noise_g, self.bolus.carb_error, self.bolus.carb_ratio_g_per_U
+            largest = (carbs + noise) * (1.0 + error) / ratio
+            problem = BOUNDS["bolus (largest meal bolus)"].problem(largest)
+            if problem:
+                equation = f"({carbs:g} + {noise:g}) g x (1 + {error:g}) / {ratio:g} g/U"
+                errors.append((("bolus",), f"the largest meal bolus, {equation} = {problem}", largest))
+        b_star, max_basal = self.patient.optimal_basal_mU_min, self.pump.max_basal_mU_min
+        if max_basal < b_star:
+            errors.append((
+                ("pump", "max_basal_mU_min"),
+                f"{max_basal:g} mU/min is below the patient's optimal basal rate b* = {b_star:.3g} mU/min, "
+                f"so the pump could not even hold glucose at {REFERENCE_MGDL:g} mg/dL",
+                max_basal,
+            ))
+        if errors:
+            raise _problems("Scenario", errors)
         return self
 
     @property

@@ -19,6 +19,11 @@ import numpy as np
 from apsim.scenario.models import Scenario
 from apsim.sim.params import PatientParameters
 
+CURVE_COLUMNS = ("episode", "step", "return", "length")
+"""One learning-curve row, as ``TrainingSession.record_episode`` receives it and as
+``learning_curve.csv`` stores it: episode index, env steps taken when it ended, its
+undiscounted return (reward units), its length (steps)."""
+
 
 @dataclass(frozen=True)
 class Patients:
@@ -63,7 +68,9 @@ class TrainingSession:
       strings, lists and dicts only, so it loads with ``weights_only=True``) written
       atomically every ``checkpoint_every`` steps (None: no checkpoints), and the one to
       continue from on ``--resume`` (None otherwise);
-    - ``progress(steps_done, episodes_done, recent_return)``: cheap progress reports.
+    - ``progress(steps_done, episodes_done, recent_return)``: cheap progress reports;
+    - ``rewards``: the reward registry of the plugin manager that started the run (pass it
+      to environments you build yourself; ``make_env`` already does).
     """
 
     scenario: Scenario
@@ -75,6 +82,27 @@ class TrainingSession:
     checkpoint_every: int | None
     resume_state: dict | None = None
     progress: Callable[[int, int, float], None] = field(default=lambda steps, episodes, ret: None)
+    rewards: Any = None
+
+
+@dataclass
+class GroupTrainingSession:
+    """What ``apsim train --seeds 0,1,2`` hands an algorithm that trains seeds together.
+
+    - ``members``: one :class:`TrainingSession` per seed (its own scenario copy, seed,
+      ``make_env``, ``record_episode``, ``resume_state`` and ``progress``);
+    - ``save_checkpoints(states)``: the members' resumable states, one per member in order,
+      written together and then marked complete, so that an interruption in between is
+      detected and the previous complete group checkpoint is used on resume;
+    - ``checkpoint_every``: as for one session (None: no checkpoints).
+
+    A member's results must not depend on its companions: seed 1 trained in a group of three
+    gives the same learning curve and weights as seed 1 trained alone.
+    """
+
+    members: list[TrainingSession]
+    save_checkpoints: Callable[[list[dict]], None]
+    checkpoint_every: int | None
 
 
 @runtime_checkable
@@ -89,3 +117,13 @@ class TrainablePolicy(Policy, Protocol):
 
     def load(self, path: Path) -> None:
         """Read weights written by :meth:`save`; raise ``apsim.errors.InputError`` if corrupt."""
+
+
+def group_learner(policy: object) -> Callable[[list, GroupTrainingSession], None] | None:
+    """The policy class's ``learn_group(policies, group_session)`` if it trains seeds together.
+
+    An algorithm opts in by giving its policy class a ``learn_group`` static or class method;
+    without one, ``apsim train --seeds`` trains the seeds one after another through ``learn``.
+    """
+    learn_group = getattr(type(policy), "learn_group", None)
+    return learn_group if callable(learn_group) else None

@@ -11,7 +11,7 @@ Per vector step (Mnih et al. 2015, Alg. 1, batched over N sub-envs):
 5. once the buffer holds ``learning_starts`` transitions, make N × ``updates_per_step``
    gradient updates (one env step = one sub-env transition).
 
-Checkpoints hold everything the run depends on (agent, loop counters, learning curve,
+Checkpoints hold everything the run depends on (agent, loop counters, episodes so far,
 pending n-step transitions, current observations and the env's own ``get_state()``), as
 tensors and plain Python values, so ``torch.load(path, weights_only=True)`` reads them and
 a resumed run reproduces the uninterrupted one exactly.
@@ -29,11 +29,12 @@ import numpy as np
 import torch
 
 from apsim.agents.nstep import NStepAccumulator
+from apsim.errors import InputError
+from apsim.policy.contract import CURVE_COLUMNS
 
-CURVE_COLUMNS = ("episode", "step", "return", "length")
-"""Columns of a learning-curve row, as in ``learning_curve.csv`` (SPEC §7)."""
+__all__ = ["CURVE_COLUMNS", "TrainResult", "configure_torch", "final_observations", "train"]
 
-LOOP_STATE_FORMAT = 1
+LOOP_STATE_FORMAT = 2
 
 EpisodeRow = dict[str, float | int]
 ProgressFn = Callable[[int, int, float], None]
@@ -62,7 +63,7 @@ class TrainResult:
             (``step`` = total env steps when the episode ended).
         env_steps: env steps taken in total (a multiple of the vector width, so it may
             exceed the requested budget by less than one vector step).
-        episodes: episodes finished.
+        episodes: episodes finished in the whole run (a resumed run counts those before).
         updates: gradient updates made.
         seconds: wall-clock time of this call.
     """
@@ -130,7 +131,9 @@ def train(
             it to ``on_checkpoint``. Needs ``vec_env.get_state()``.
         on_checkpoint: receives the state dict (e.g. to ``torch.save`` it).
         resume_state: a state from ``on_checkpoint``: restores agent, env (via
-            ``vec_env.set_state``), counters, curve, pending n-step transitions.
+            ``vec_env.set_state``), counters, pending n-step transitions. The learning curve
+            is not part of it (the run keeps it); ``TrainResult.curve`` then holds the
+            episodes of this call, numbered on from the checkpoint's.
         progress: called as ``progress(steps_done, episodes_done, recent_return)`` every
             ``progress_every`` env steps (default: 1 % of the budget) and at the end;
             ``recent_return`` is the mean of the last 10 returns (NaN before any).
@@ -157,20 +160,26 @@ def train(
         ep_length = np.zeros(n_envs, np.int64)
         updates = 0
     else:
-        loop = resume_state["loop"]
-        if loop["format"] != LOOP_STATE_FORMAT or loop["n_envs"] != n_envs:
-            raise ValueError("checkpoint does not match this loop (format or number of envs)")
-        agent.load_state_dict(resume_state["agent"])
-        vec_env.set_state(resume_state["env"])
-        nstep.load_state_dict(resume_state["nstep"])
-        obs = loop["obs"].numpy().copy()
-        steps = int(loop["steps"])
-        ep_return = loop["ep_return"].numpy().copy()
-        ep_length = loop["ep_length"].numpy().copy()
-        updates = int(loop["updates"])
-        curve = [dict(row) for row in resume_state["curve"]]
+        try:
+            loop = resume_state["loop"]
+            if loop["format"] != LOOP_STATE_FORMAT or loop["n_envs"] != n_envs:
+                raise ValueError("format or number of envs differs")
+            agent.load_state_dict(resume_state["agent"])
+            vec_env.set_state(resume_state["env"])
+            nstep.load_state_dict(resume_state["nstep"])
+            obs = loop["obs"].numpy().copy()
+            steps = int(loop["steps"])
+            ep_return = loop["ep_return"].numpy().copy()
+            ep_length = loop["ep_length"].numpy().copy()
+            updates = int(loop["updates"])
+            episodes = int(loop["episodes"])
+            recent_returns = [float(r) for r in loop["recent"]]
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as err:
+            detail = " ".join(str(err).split())[:120]
+            raise InputError(f"checkpoint: not a state this agent saved ({type(err).__name__}: {detail})") from None
 
-    recent = deque((row["return"] for row in curve[-10:]), maxlen=10)
+    first_episode = 0 if resume_state is None else episodes
+    recent = deque([] if resume_state is None else recent_returns, maxlen=10)
     every = progress_every or max(total_steps // 100, 1)
     next_progress = (steps // every + 1) * every
     next_checkpoint = None if checkpoint_every is None else (steps // checkpoint_every + 1) * checkpoint_every
@@ -187,7 +196,7 @@ def train(
 
         for i in np.flatnonzero(np.logical_or(terminated, truncated)):
             row: EpisodeRow = {
-                "episode": len(curve),
+                "episode": first_episode + len(curve),
                 "step": steps,
                 "return": float(ep_return[i]),
                 "length": int(ep_length[i]),
@@ -211,7 +220,6 @@ def train(
                     "agent": agent.state_dict(),
                     "env": vec_env.get_state(),
                     "nstep": nstep.state_dict(),
-                    "curve": [dict(row) for row in curve],
                     "loop": {
                         "format": LOOP_STATE_FORMAT,
                         "n_envs": n_envs,
@@ -220,19 +228,21 @@ def train(
                         "obs": torch.from_numpy(np.array(obs, copy=True)),
                         "ep_return": torch.from_numpy(ep_return.copy()),
                         "ep_length": torch.from_numpy(ep_length.copy()),
+                        "episodes": first_episode + len(curve),
+                        "recent": list(recent),
                     },
                 }
             )
             next_checkpoint = (steps // checkpoint_every + 1) * checkpoint_every  # type: ignore[operator]
 
         if progress is not None and (steps >= next_progress or steps >= total_steps):
-            progress(steps, len(curve), _mean(recent))
+            progress(steps, first_episode + len(curve), _mean(recent))
             next_progress = (steps // every + 1) * every
 
     return TrainResult(
         curve=curve,
         env_steps=steps,
-        episodes=len(curve),
+        episodes=first_episode + len(curve),
         updates=updates,
         seconds=time.perf_counter() - started,
     )

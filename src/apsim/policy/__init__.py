@@ -1,0 +1,31 @@
+"""The contract between apsim and its algorithms (SPEC §3-§4; docs/plugins.md).
+
+- :mod:`~apsim.policy.contract`: what a policy is (``Policy``, ``TrainablePolicy``), what it is
+  told about its patients (``Patients``) and what ``apsim train`` hands it (``TrainingSession``);
+- :mod:`~apsim.policy.registry`: the algorithm registry that the plugin hook fills
+  (``AlgorithmSpec``, ``AlgorithmRegistry``) and the rules a registration must pass.
+"""
+
+from apsim.policy.contract import (
+    CURVE_COLUMNS,
+    GroupTrainingSession,
+    Patients,
+    Policy,
+    TrainablePolicy,
+    TrainingSession,
+    group_learner,
+)
+from apsim.policy.registry import AlgorithmRegistry, AlgorithmSpec, check_registration
+
+__all__ = [
+    "CURVE_COLUMNS",
+    "AlgorithmRegistry",
+    "AlgorithmSpec",
+    "GroupTrainingSession",
+    "Patients",
+    "Policy",
+    "TrainablePolicy",
+    "TrainingSession",
+    "check_registration",
+    "group_learner",
+]

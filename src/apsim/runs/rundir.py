@@ -1,0 +1,385 @@
+"""The run directory: one type that knows a run's files, its record, its status and its resume check.
+
+A run directory (SPEC §7) is written by ``apsim train`` or ``apsim evaluate`` and read by
+``evaluate --run``, ``experiment`` and ``report``; nothing else parses it.
+
+- ``config.json`` is the run's *record*: a versioned pydantic model (:class:`TrainingRecord`
+  or :class:`EvaluationRecord`) holding everything the results depend on (algorithm and its
+  resolved config, seeds, budget, the resolved scenario, package versions) and nothing that
+  varies between identical runs, so two records of the same run compare byte for byte.
+  Records written by apsim 0.1 (no ``record_version``) are migrated when read.
+- ``timing.json`` holds the wall times, which differ from run to run.
+- A training run holds ``model.pt`` (weights only), ``learning_curve.csv`` and ``.png``, and
+  while it trains ``checkpoint.pt`` (the full resumable state plus the learning curve so
+  far; with the one before as ``checkpoint.prev.pt`` and, for seeds trained together,
+  ``checkpoint.group.json`` naming the last checkpoint that every member of the group holds). An evaluation holds ``bg.csv``, ``episodes.csv``, ``summary.csv``,
+  ``test_episode.png`` and ``mean_bg.png``.
+- ``.lock`` is held (an exclusive ``flock``) by the one process that writes into the run.
+
+Every file is written atomically through :mod:`apsim.artifacts.io`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import os
+import platform
+from collections.abc import Iterator, Sequence
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from apsim.artifacts.checkpoint import load_checkpoint, save_checkpoint
+from apsim.artifacts.io import read_csv, write_csv, write_json
+from apsim.errors import InputError, validation_problems
+from apsim.inputs import read_small_file
+from apsim.policy.contract import CURVE_COLUMNS
+
+RECORD_VERSION = 2
+"""Version of the ``config.json`` schema. 1 (apsim 0.1) had no version field and kept the
+training time in the record; it is migrated on reading."""
+
+CHECKPOINT_FORMAT = 1
+_CORE_PACKAGES = ("apsim", "numpy", "scipy", "numba", "torch", "gymnasium", "pydantic", "pluggy")
+
+Status = Literal["missing", "running", "complete", "stale"]
+
+
+def package_versions(extra: dict[str, str] | None = None) -> dict[str, str]:
+    """Versions of Python, apsim and the packages results depend on, plus ``extra`` (plugins)."""
+    versions = {"python": platform.python_version()}
+    for name in _CORE_PACKAGES:
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = "not installed"
+    versions.update(extra or {})
+    return versions
+
+
+class _Record(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    def identity(self) -> dict[str, Any]:
+        """The fields that make two runs the same run (what resume and reuse compare)."""
+        return self.model_dump(mode="json", include=set(self._IDENTITY))  # type: ignore[attr-defined]
+
+
+class TrainingRecord(_Record):
+    """``config.json`` of a training run."""
+
+    _IDENTITY = ("algo", "algo_config", "seed", "steps", "scenario")
+
+    record_version: Literal[2] = RECORD_VERSION
+    command: Literal["train"] = "train"
+    algo: str
+    algo_package: str
+    algo_config: dict[str, Any]
+    seed: Annotated[int, Field(ge=0)]
+    steps: Annotated[int, Field(ge=1)]
+    checkpoint_every: Annotated[int, Field(ge=1)] | None
+    scenario: dict[str, Any]
+    versions: dict[str, str]
+    status: Literal["running", "complete"] = "running"
+    episodes: Annotated[int, Field(ge=0)] | None = None
+
+
+class EvaluationRecord(_Record):
+    """``config.json`` of an evaluation."""
+
+    _IDENTITY = ("algo", "algo_config", "train_seed", "episodes", "seed", "skip_prob", "scenario")
+
+    record_version: Literal[2] = RECORD_VERSION
+    command: Literal["evaluate"] = "evaluate"
+    algo: str
+    algo_config: dict[str, Any]
+    run: str | None = None
+    train_seed: Annotated[int, Field(ge=0)] | None = None
+    episodes: Annotated[int, Field(ge=1)]
+    seed: Annotated[int, Field(ge=0)]
+    episode_seeds: str = "episode k draws from numpy.random.SeedSequence([seed, k])"
+    skip_prob: Annotated[float, Field(ge=0, le=1)]
+    scenario: dict[str, Any]
+    versions: dict[str, str]
+
+
+Record = TrainingRecord | EvaluationRecord
+
+
+def _migrate(data: dict[str, Any]) -> dict[str, Any]:
+    """A record of any known version as the current version's fields."""
+    version_ = data.get("record_version", 1)
+    if version_ == 1:
+        data = {k: v for k, v in data.items() if k != "train_seconds"}
+        data["record_version"] = RECORD_VERSION
+    return data
+
+
+def parse_record(data: Any, where: str) -> Record:
+    """A validated record from the JSON value of ``config.json`` (``where`` names the file)."""
+    if not isinstance(data, dict) or data.get("command") not in ("train", "evaluate"):
+        raise InputError(f"{where}: not an apsim run record")
+    data = _migrate(data)
+    if data.get("record_version") != RECORD_VERSION:
+        raise InputError(f"{where}: record version {data.get('record_version')!r} is not one this apsim reads "
+                         f"(it reads 1 and {RECORD_VERSION})")
+    model = TrainingRecord if data["command"] == "train" else EvaluationRecord
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise InputError(*(f"• {where}: {line}" for line in validation_problems(err))) from None
+
+
+class RunDir:
+    """One run directory: its files, record, status, learning curve and checkpoint."""
+
+    CONFIG = "config.json"
+    TIMING = "timing.json"
+    LOCK = ".lock"
+    MODEL = "model.pt"
+    CHECKPOINT = "checkpoint.pt"
+    PREVIOUS_CHECKPOINT = "checkpoint.prev.pt"
+    GROUP_MARKER = "checkpoint.group.json"
+    CURVE = "learning_curve.csv"
+    CURVE_FIGURE = "learning_curve.png"
+    BG = "bg.csv"
+    EPISODES = "episodes.csv"
+    SUMMARY = "summary.csv"
+    TEST_EPISODE_FIGURE = "test_episode.png"
+    MEAN_BG_FIGURE = "mean_bg.png"
+    TRAINING_FILES = (CONFIG, MODEL, CURVE, CURVE_FIGURE)
+    EVALUATION_FILES = (CONFIG, BG, EPISODES, SUMMARY, TEST_EPISODE_FIGURE, MEAN_BG_FIGURE)
+
+    def __init__(self, path: str | os.PathLike[str]):
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"RunDir({self.path.as_posix()!r})"
+
+    def __truediv__(self, name: str) -> Path:
+        return self.path / name
+
+    # ----------------------------------------------------------------- the directory
+    def is_empty(self) -> bool:
+        """Whether the directory is missing or holds nothing."""
+        return not self.path.is_dir() or not any(self.path.iterdir())
+
+    def prepare(self, *, overwrite: bool = False, resume: bool = False, hint: str = "pass --overwrite") -> RunDir:
+        """Create the directory; refuse an existing non-empty one unless overwriting or resuming.
+
+        ``hint`` tells the user how to proceed (it names the options the command has).
+        """
+        if self.path.exists() and not self.path.is_dir():
+            raise InputError(f"output path {self.path} exists and is not a directory")
+        if not self.is_empty() and not (overwrite or resume):
+            raise InputError(f"output directory {self.path} is not empty; {hint}")
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise InputError(f"output directory {self.path}: cannot create it ({err.strerror or type(err).__name__})") from None
+        check_writable(self.path)
+        self.remove_stale_temporaries()
+        return self
+
+    def clear(self) -> None:
+        """Delete every file of a run that this type knows (and nothing else)."""
+        for name in {*self.TRAINING_FILES, *self.EVALUATION_FILES, self.TIMING, self.CHECKPOINT,
+                     self.PREVIOUS_CHECKPOINT, self.GROUP_MARKER}:
+            (self.path / name).unlink(missing_ok=True)
+
+    def remove_stale_temporaries(self) -> None:
+        """Delete temporaries that an interrupted atomic write of ours left (``.<name>.*.tmp``)."""
+        if not self.path.is_dir():
+            return
+        for tmp in self.path.glob(".*.tmp"):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+
+    @contextlib.contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold the run's lock file for the block; another holder is an InputError naming it.
+
+        The lock is an exclusive ``flock`` on ``.lock``, which is removed on release. A lock
+        taken on a file that its holder removed meanwhile is not a lock: the inode is checked
+        after locking, so two processes never both believe they hold the run.
+        """
+        import fcntl
+
+        self.path.mkdir(parents=True, exist_ok=True)
+        path = self.path / self.LOCK
+        handle = open(path, "a+b")  # noqa: SIM115 (held for the whole block)
+        try:
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                if os.fstat(handle.fileno()).st_ino != os.stat(path).st_ino:
+                    raise BlockingIOError(errno.EAGAIN, "lock file replaced")
+            except OSError as err:
+                if err.errno in (errno.EAGAIN, errno.EACCES, errno.ENOENT):
+                    raise InputError(f"{self.path}: another apsim process is writing into this run directory") from None
+                raise
+            try:
+                yield
+            finally:
+                path.unlink(missing_ok=True)  # while still locked, so no one can take a stale inode
+        finally:
+            handle.close()
+
+    # ----------------------------------------------------------------- the record
+    def has_record(self) -> bool:
+        return (self.path / self.CONFIG).exists()
+
+    def read_record(self) -> Record:
+        """The validated record, or an InputError saying what is wrong with it."""
+        path = self.path / self.CONFIG
+        if not self.path.is_dir():
+            raise InputError(f"run directory {self.path} does not exist")
+        if not path.exists():
+            raise InputError(f"{path}: missing; is {self.path} an apsim run directory?")
+        try:
+            data = json.loads(read_small_file(path).decode("utf-8"))
+        except InputError:
+            raise
+        except (OSError, ValueError, RecursionError) as err:  # ValueError: bad UTF-8, bad JSON, huge ints
+            raise InputError(f"{path}: unreadable ({type(err).__name__})") from None
+        return parse_record(data, str(path))
+
+    def read_training_record(self) -> TrainingRecord:
+        record = self.read_record()
+        if not isinstance(record, TrainingRecord):
+            raise InputError(f"{self.path / self.CONFIG}: an evaluation, not a training run")
+        return record
+
+    def write_record(self, record: Record) -> None:
+        write_json(self.path / self.CONFIG, record.model_dump(mode="json"))
+
+    def write_timing(self, **seconds: float) -> None:
+        """``timing.json``: wall times in seconds (kept out of the record, which must not vary)."""
+        write_json(self.path / self.TIMING, {k: round(float(v), 3) for k, v in seconds.items()})
+
+    # ----------------------------------------------------------------- status
+    def status(self, expected: Record | None = None) -> Status:
+        """``missing`` (no record), ``running`` (a training not finished), ``complete`` (every
+        file written), or ``stale`` (a record that differs from ``expected``, or a run marked
+        complete whose files are gone). An unreadable record counts as ``stale``."""
+        if not self.has_record():
+            return "missing"
+        try:
+            record = self.read_record()
+        except InputError:
+            return "stale"
+        if expected is not None and (type(record) is not type(expected) or record.identity() != expected.identity()):
+            return "stale"
+        if isinstance(record, TrainingRecord):
+            if record.status == "running":
+                return "running"
+            files = self.TRAINING_FILES
+        else:
+            files = self.EVALUATION_FILES
+        return "complete" if all((self.path / name).is_file() for name in files) else "stale"
+
+    def differences(self, expected: Record) -> list[str]:
+        """The identity fields in which this run's record differs from ``expected``."""
+        try:
+            mine = self.read_record().identity()
+        except InputError:
+            return ["config.json"]
+        theirs = expected.identity()
+        return [key for key in theirs if mine.get(key) != theirs[key]]
+
+    def check_resumable(self, expected: TrainingRecord) -> TrainingRecord:
+        """The record of an interrupted training that ``expected`` may resume, else an InputError."""
+        if not self.has_record():
+            raise InputError(f"{self.path}: not an apsim training run (no config.json); "
+                             "--resume continues a run that apsim train started")
+        record = self.read_training_record()
+        if record.status == "complete":
+            raise InputError(f"{self.path}: this run is already complete")
+        differ = self.differences(expected)
+        if differ:
+            raise InputError(f"{self.path}: cannot resume: {', '.join(repr(k) for k in differ)} "
+                             "differs from the interrupted run")
+        return record
+
+    # ----------------------------------------------------------------- learning curve
+    def write_curve(self, rows: Sequence[Sequence[Any]]) -> None:
+        write_csv(self.path / self.CURVE, CURVE_COLUMNS, rows)
+
+    def read_curve(self) -> dict[str, list[float]]:
+        """The learning curve's columns (``episode``, ``step``, ``return``, ``length``)."""
+        path = self.path / self.CURVE
+        header, rows = read_csv(path)
+        missing = [c for c in CURVE_COLUMNS if c not in header]
+        if missing:
+            raise InputError(f"{path}: missing column(s) {', '.join(missing)}")
+        index = [header.index(c) for c in CURVE_COLUMNS]
+        try:
+            values = [[float(row[j]) for j in index] for row in rows]
+        except (ValueError, IndexError):
+            raise InputError(f"{path}: a row is short or not numeric") from None
+        return {c: [v[k] for v in values] for k, c in enumerate(CURVE_COLUMNS)}
+
+    # ----------------------------------------------------------------- checkpoint
+    def save_checkpoint(self, policy_state: dict[str, Any], curve: Sequence[Sequence[Any]], sequence: int = 0) -> None:
+        """The policy's resumable state and the learning curve so far, atomically.
+
+        ``sequence`` numbers the checkpoints of a run (1, 2, ...). The one before is kept as
+        ``checkpoint.prev.pt`` until the next is complete, so that a group whose members
+        were not all written can fall back to the last checkpoint every member holds.
+        """
+        current = self.path / self.CHECKPOINT
+        if current.exists():
+            os.replace(current, self.path / self.PREVIOUS_CHECKPOINT)
+        save_checkpoint(current, {"format": CHECKPOINT_FORMAT, "sequence": sequence, "policy": policy_state,
+                                  "curve": [list(r) for r in curve]})
+
+    def mark_group_checkpoint(self, sequence: int, seeds: Sequence[int]) -> None:
+        """Record that checkpoint ``sequence`` of every member of the group is written."""
+        write_json(self.path / self.GROUP_MARKER, {"sequence": sequence, "seeds": list(seeds)})
+
+    def load_checkpoint(self) -> tuple[dict[str, Any], list[list[Any]], int] | None:
+        """(policy state, learning curve, sequence) of the last checkpoint, or None if none.
+
+        When the run trained in a group, the checkpoint is the one the group's marker names
+        (the current or the previous file), so every member resumes from the same point.
+        """
+        current = self.path / self.CHECKPOINT
+        marker = self.path / self.GROUP_MARKER
+        wanted = None
+        if marker.exists():
+            try:
+                wanted = int(json.loads(read_small_file(marker).decode("utf-8"))["sequence"])
+            except (InputError, ValueError, KeyError, TypeError):
+                raise InputError(f"{marker}: not an apsim group checkpoint marker") from None
+            if wanted == 0:
+                return None  # the group stopped before its first complete checkpoint
+        if wanted is None:
+            return self._read_checkpoint(current) if current.exists() else None
+        for path in (current, self.path / self.PREVIOUS_CHECKPOINT):
+            if path.exists() and (saved := self._read_checkpoint(path))[2] == wanted:
+                return saved
+        raise InputError(f"{self.path}: no checkpoint matches its group's last complete checkpoint ({wanted}); "
+                         "start the run again without --resume")
+
+    def _read_checkpoint(self, path: Path) -> tuple[dict[str, Any], list[list[Any]], int]:
+        saved = load_checkpoint(path)
+        curve = saved.get("curve")
+        sequence = saved.get("sequence", 0)
+        if saved.get("format") != CHECKPOINT_FORMAT or not isinstance(saved.get("policy"), dict) \
+                or not isinstance(sequence, int) or not isinstance(curve, list) \
+                or not all(isinstance(r, (list, tuple)) and len(r) == 4 for r in curve):
+            raise InputError(f"{path}: not an apsim training checkpoint")
+        return saved["policy"], [list(row) for row in curve], sequence
+
+    def remove_checkpoint(self) -> None:
+        for name in (self.CHECKPOINT, self.PREVIOUS_CHECKPOINT, self.GROUP_MARKER):
+            (self.path / name).unlink(missing_ok=True)
+
+
+def check_writable(directory: Path) -> None:
+    """An InputError now, rather than after the work, if ``directory`` cannot be written."""
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise InputError(f"output directory {directory} is not writable")

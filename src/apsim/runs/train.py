@@ -1,0 +1,209 @@
+"""Training runs, end to end: records, learning, checkpoints, weights and learning curves.
+
+A run directory (:class:`~apsim.runs.rundir.RunDir`, SPEC §7) holds ``config.json`` (the
+resolved config, seed, scenario and versions), ``model.pt`` (weights only),
+``learning_curve.csv`` and ``learning_curve.png``, and ``timing.json``. While training,
+``checkpoint.pt`` holds the full resumable state, written atomically every
+``checkpoint_every`` steps; it is removed when the run completes.
+
+Several seeds of one algorithm train as a *group* (``apsim train --seeds 0,1,2``): each seed
+has its own run directory, in exactly the format of a single run, and an algorithm that
+offers ``learn_group`` trains them together in one process (the DQN family stacks the
+members' networks and updates them with batched operations). Without ``learn_group`` the
+members train one after another. A single seed is a group of one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from pydantic import BaseModel
+
+from apsim.envs.rewards import RewardRegistry
+from apsim.envs.vector import T1DVectorEnv
+from apsim.errors import InputError
+from apsim.policy import AlgorithmSpec, GroupTrainingSession, TrainablePolicy, TrainingSession, group_learner
+from apsim.runs.rundir import RunDir, TrainingRecord, package_versions
+from apsim.scenario.models import Scenario
+
+TRAIN_OPTIONS_HINT = "pass --resume to continue an interrupted run, or choose another --out"
+
+ProgressFn = Callable[[int, int, float], None]
+
+
+@dataclass
+class TrainingOutcome:
+    out: Path
+    episodes: int
+    seconds: float
+    resumed_from: int
+
+
+def training_record(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, *, steps: int, seed: int,
+                    checkpoint_every: int | None, plugin_versions: dict[str, str] | None = None) -> TrainingRecord:
+    """The record a training of ``spec`` with these settings writes (status ``running``)."""
+    return TrainingRecord(
+        algo=spec.name,
+        algo_package=spec.package,
+        algo_config=config.model_dump(mode="json"),
+        seed=seed,
+        steps=steps,
+        checkpoint_every=checkpoint_every,
+        scenario=scenario.model_dump(mode="json"),
+        versions=package_versions(plugin_versions),
+    )
+
+
+def train_run(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, *, steps: int, seed: int, out: Path,
+              resume: bool = False, overwrite: bool = False, checkpoint_every: int | None = 10_000,
+              plugin_versions: dict[str, str] | None = None, progress: ProgressFn | None = None,
+              rewards: RewardRegistry | None = None) -> TrainingOutcome:
+    """Train one seed of ``spec``'s algorithm into ``out`` (a group of one; see :func:`train_group`)."""
+    [outcome] = train_group(spec, config, scenario, steps=steps, seeds=[seed], outs=[out], resume=resume,
+                            overwrite=overwrite, checkpoint_every=checkpoint_every, plugin_versions=plugin_versions,
+                            progress=progress, rewards=rewards)
+    return outcome
+
+
+def train_group(
+    spec: AlgorithmSpec,
+    config: BaseModel,
+    scenario: Scenario,
+    *,
+    steps: int,
+    seeds: Sequence[int],
+    outs: Sequence[Path],
+    resume: bool = False,
+    overwrite: bool = False,
+    checkpoint_every: int | None = 10_000,
+    plugin_versions: dict[str, str] | None = None,
+    progress: ProgressFn | None = None,
+    rewards: RewardRegistry | None = None,
+) -> list[TrainingOutcome]:
+    """Train ``spec``'s algorithm once per seed, seed ``seeds[i]`` into ``outs[i]``.
+
+    With ``resume``, every ``outs[i]`` must hold an interrupted training of the same algorithm,
+    config, seed, budget and scenario; each continues from the group's last complete
+    checkpoint (or from the start if the group stopped before its first one). With
+    ``overwrite``, runs already in ``outs`` are replaced. ``rewards`` is the reward registry
+    environments use; ``progress`` reports the first member's progress (members advance
+    together).
+    """
+    if spec.kind != "learning":
+        raise InputError(f"algorithm {spec.name!r} is a {spec.kind}; it has nothing to train")
+    if len(seeds) != len(outs) or not seeds:
+        raise ValueError("give one output directory per seed")
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"--seeds: each seed once, got {', '.join(map(str, seeds))}")
+    runs = [RunDir(out) for out in outs]
+    records = [training_record(spec, config, scenario, steps=steps, seed=seed, checkpoint_every=checkpoint_every,
+                               plugin_versions=plugin_versions) for seed in seeds]
+    if resume:
+        for run, record in zip(runs, records, strict=True):
+            run.check_resumable(record)
+    for run in runs:
+        run.prepare(resume=resume, overwrite=overwrite, hint=TRAIN_OPTIONS_HINT)
+    with contextlib.ExitStack() as locks:
+        for run in runs:
+            locks.enter_context(run.lock())
+            if overwrite:
+                run.clear()
+        return _train_locked(spec, config, scenario, runs, records, resume=resume, progress=progress, rewards=rewards)
+
+
+def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, runs: list[RunDir],
+                  records: list[TrainingRecord], *, resume: bool, progress: ProgressFn | None,
+                  rewards: RewardRegistry | None) -> list[TrainingOutcome]:
+    curves: list[list[list]] = [[] for _ in runs]
+    resume_states: list[dict | None] = [None] * len(runs)
+    sequence = 0
+    if resume:
+        saved = [run.load_checkpoint() for run in runs]
+        for i, one in enumerate(saved):
+            if one is not None:
+                resume_states[i], curves[i], sequence = one
+    for run, record in zip(runs, records, strict=True):
+        run.write_record(record)
+
+    policies = [spec.factory(config, scenario, record.seed) for record in records]
+    if not all(isinstance(p, TrainablePolicy) for p in policies):
+        raise InputError(f"algorithm {spec.name!r} does not implement learn/save/load")
+    seeds = [record.seed for record in records]
+    counter = {"sequence": sequence}
+
+    def save_member(i: int, state: dict) -> None:
+        counter["sequence"] += 1
+        runs[i].save_checkpoint(state, curves[i], counter["sequence"])
+        runs[i].write_curve(curves[i])
+        runs[i].mark_group_checkpoint(counter["sequence"], [seeds[i]])
+
+    def save_all(states: list[dict]) -> None:
+        counter["sequence"] += 1
+        for run, state, curve in zip(runs, states, curves, strict=True):
+            run.save_checkpoint(state, curve, counter["sequence"])
+            run.write_curve(curve)
+        for run in runs:  # only once every member's checkpoint is on disk
+            run.mark_group_checkpoint(counter["sequence"], seeds)
+
+    sessions = [
+        _session(scenario, record, curves[i], resume_states[i], rewards,
+                 save=(lambda state, i=i: save_member(i, state)),
+                 progress=(progress if i == 0 else None))
+        for i, record in enumerate(records)
+    ]
+    resumed_from = [int(curve[-1][1]) if curve else 0 for curve in curves]
+    started = time.perf_counter()
+    learn_group = group_learner(policies[0])
+    if learn_group is not None:
+        learn_group(policies, GroupTrainingSession(sessions, save_all, records[0].checkpoint_every))
+    else:
+        for policy, session in zip(policies, sessions, strict=True):
+            policy.learn(session)
+    seconds = time.perf_counter() - started
+
+    outcomes = []
+    for run, record, policy, curve, start in zip(runs, records, policies, curves, resumed_from, strict=True):
+        policy.save(run / RunDir.MODEL)
+        run.write_curve(curve)
+        _plot_curve(run, spec.name, scenario, curve)
+        run.write_timing(train_seconds=seconds, group_size=len(runs))
+        run.write_record(record.model_copy(update={"status": "complete", "episodes": len(curve)}))
+        run.remove_checkpoint()
+        outcomes.append(TrainingOutcome(run.path, len(curve), seconds, start))
+    return outcomes
+
+
+def _session(scenario: Scenario, record: TrainingRecord, curve: list[list], resume_state: dict | None,
+             rewards: RewardRegistry | None, *, save: Callable[[dict], None],
+             progress: ProgressFn | None) -> TrainingSession:
+    def record_episode(episode: int, step: int, return_: float, length: int) -> None:
+        curve.append([episode, step, return_, length])
+
+    def make_env(num_envs: int = 1, action_mode: str = "discrete") -> T1DVectorEnv:
+        return T1DVectorEnv(num_envs=num_envs, scenario=scenario, mode="train", action_mode=action_mode,
+                            rewards=rewards)
+
+    return TrainingSession(
+        scenario=scenario,
+        total_steps=record.steps,
+        seed=record.seed,
+        make_env=make_env,
+        record_episode=record_episode,
+        save_checkpoint=save,
+        checkpoint_every=record.checkpoint_every,
+        resume_state=resume_state,
+        progress=progress or (lambda s, e, r: None),
+        rewards=rewards,
+    )
+
+
+def _plot_curve(run: RunDir, algo: str, scenario: Scenario, curve: list[list]) -> None:
+    from apsim.artifacts.plots import plot_learning_curve
+
+    steps = [row[1] for row in curve]
+    returns = [row[2] for row in curve]
+    plot_learning_curve(run / RunDir.CURVE_FIGURE, steps, returns, title=f"{algo} on {scenario.name}: training returns")

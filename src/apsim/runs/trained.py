@@ -1,0 +1,32 @@
+"""Rebuilding a trained policy from its run directory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from apsim.errors import InputError
+from apsim.policy import AlgorithmRegistry, AlgorithmSpec, Policy
+from apsim.runs.rundir import RunDir, TrainingRecord
+from apsim.scenario import Scenario, validate_model
+
+
+def load_trained_policy(
+    registry: AlgorithmRegistry, run_dir: Path
+) -> tuple[AlgorithmSpec, Policy, dict, Scenario, TrainingRecord]:
+    """(spec, policy with its weights loaded, resolved config, training scenario, record) of a run.
+
+    The policy is rebuilt on the scenario it was trained on; ``model.pt`` is read with
+    ``weights_only=True`` by the policy's ``load``.
+    """
+    run = RunDir(run_dir)
+    record = run.read_training_record()
+    where = str(run / RunDir.CONFIG)
+    spec = registry.get(record.algo)
+    trained_on = validate_model(Scenario, record.scenario, where)
+    config = validate_model(spec.config, record.algo_config, where)
+    model = run / RunDir.MODEL
+    if record.status != "complete" or not model.is_file():
+        raise InputError(f"{model}: missing; the run did not finish (resume it with apsim train --resume)")
+    policy = spec.factory(config, trained_on, record.seed)
+    policy.load(model)
+    return spec, policy, config.model_dump(mode="json"), trained_on, record
