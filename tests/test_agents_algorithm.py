@@ -21,7 +21,7 @@ OBS_DIM = SCENARIO.control.bg_history_min + SCENARIO.control.action_history
 
 
 def make_policy(name="dqn", seed=0, **overrides):
-    return algorithm._factory(PRESETS[name].make_config(**overrides), SCENARIO, seed)
+    return algorithm.DQNPolicy(PRESETS[name].make_config(**overrides), SCENARIO, seed)
 
 
 def observations(n=8, seed=0):
@@ -61,26 +61,28 @@ def test_an_acting_policy_holds_a_network_and_no_learner(name):
 
 
 def test_learn_builds_the_learner_for_the_session_budget_and_keeps_its_network(monkeypatch):
+    """Alone, a policy trains as a group of one; afterwards it holds the member's network."""
+    import apsim.agents.group as group
+
     trained = []
-    monkeypatch.setattr(algorithm, "train", lambda agent, env, steps, **kw: trained.append((agent, steps)))
+    monkeypatch.setattr(group, "train_group", lambda learner, envs, steps, **kw: trained.append((learner, steps)))
     policy = make_policy("per")
     policy.learn(session(total_steps=123))
-    (agent, steps), = trained
-    assert steps == 123 and agent.total_steps == 123  # β is annealed over the real budget
-    assert policy.network is agent.online
+    (learner, steps), = trained
+    assert steps == 123 and learner.total_steps == 123 and learner.members == 1  # β over the real budget
+    assert_same_state(policy.network.state_dict(), learner.policy_state_dict(0))
 
 
 def test_save_writes_the_learners_policy_state(tmp_path, monkeypatch):
+    import apsim.agents.group as group
+
     learners = []
-    monkeypatch.setattr(algorithm, "train", lambda agent, *a, **kw: learners.append(agent))
+    monkeypatch.setattr(group, "train_group", lambda learner, *a, **kw: learners.append(learner))
     policy = make_policy("rainbow")
     policy.learn(session())
-    with torch.no_grad():
-        for param in learners[0].online.parameters():
-            param.add_(0.01)  # as if trained
     policy.save(tmp_path / "model.pt")
     saved = torch.load(tmp_path / "model.pt", weights_only=True)
-    assert_same_state(saved, learners[0].policy_state_dict())
+    assert_same_state(saved, learners[0].policy_state_dict(0))
     assert {"obs_shift", "obs_scale", "support"} <= set(saved)
 
 

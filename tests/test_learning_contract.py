@@ -96,7 +96,7 @@ def test_every_learning_algorithm_learns_a_glucose_bandit_through_the_contract(n
         total_steps=STEPS,
         seed=0,
         make_env=lambda num_envs=1, action_mode="discrete": gym.vector.SyncVectorEnv(
-            [GlucoseBandit] * 4, autoreset_mode=AutoresetMode.SAME_STEP
+            [GlucoseBandit] * num_envs, autoreset_mode=AutoresetMode.SAME_STEP
         ),
         record_episode=lambda *row: curve.append(row),
         save_checkpoint=lambda state: None,

@@ -11,8 +11,12 @@ Modules, one job each:
 - ``sumtree``: sum-tree and min-tree for proportional sampling;
 - ``prioritized``: proportional prioritized replay (Schaul et al. 2016);
 - ``nstep``: the per-env n-step return accumulator (Sutton 1988; Hessel et al. 2018);
-- ``dqn``: ``DQNAgent``, acting, the update step and resumable state;
-- ``loop``: the interaction loop of the family over a gymnasium vector env;
+- ``dqn``: ``DQNAgent``, one learner read as the papers' pseudocode: acting, the update step and
+  resumable state (the reference the stacked learner is tested against);
+- ``loop``: the interaction loop of one ``DQNAgent`` over a gymnasium vector env (the reference);
+- ``stacked``: K Q-networks held as stacked, padded tensors and run with batched products;
+- ``group``: ``GroupLearner`` (K independent members, one per seed, updated together) and its
+  lockstep interaction loop: what ``apsim train`` runs, for one seed or several;
 - ``algorithm``: the DQN family behind apsim's policy contract (action index → rate) and its presets' registration;
 - ``baselines``: the built-in baseline controllers.
 

@@ -14,13 +14,12 @@ import numpy as np
 
 from apsim.agents.config import DQNFamilyConfig
 from apsim.agents.dqn import DQNAgent, agent_generators, network_state, q_values
-from apsim.agents.loop import train
 from apsim.agents.networks import QNetwork
 from apsim.agents.presets import PRESETS
 from apsim.artifacts.checkpoint import load_checkpoint, save_checkpoint
 from apsim.episode.seeding import training_agent_seed, training_env_seed
 from apsim.errors import InputError
-from apsim.policy import Patients, TrainingSession
+from apsim.policy import GroupTrainingSession, Patients, TrainingSession
 from apsim.resources import check_memory
 from apsim.scenario.models import Scenario
 from apsim.sim import PatientParameters, optimal_basal
@@ -90,7 +89,12 @@ class DQNPolicy:
         return self.multipliers[index] * self._b_star
 
     def learner(self, total_steps: int) -> DQNAgent:
-        """A fresh learner for a budget of ``total_steps`` env steps (β is annealed over it)."""
+        """A fresh single learner (:class:`~apsim.agents.dqn.DQNAgent`) for ``total_steps``.
+
+        Training goes through :meth:`learn_group`; this reference learner, with the same
+        initial weights, random streams and update read as plain pseudocode, is what the
+        stacked learner is checked against (tests, ``benchmarks/bench_group.py``).
+        """
         check_memory(self.config.learner_memory(self.obs_dim, len(self.multipliers)),
                      f"a learner with buffer_size {self.config.buffer_size}")
         return DQNAgent(
@@ -104,22 +108,40 @@ class DQNPolicy:
         )
 
     def learn(self, session: TrainingSession) -> None:
-        agent = self.learner(session.total_steps)
-        self.network = agent.online
-        env = session.make_env(num_envs=1)
-        train(
-            agent,
-            env,
-            session.total_steps,
-            seed=training_env_seed(session.seed),
-            on_episode=lambda row: session.record_episode(
-                int(row["episode"]), int(row["step"]), float(row["return"]), int(row["length"])
-            ),
-            checkpoint_every=session.checkpoint_every,
-            on_checkpoint=session.save_checkpoint,
-            resume_state=session.resume_state,
-            progress=session.progress,
-        )
+        """Train alone: a group of one (:meth:`learn_group`), the same code as several seeds."""
+        DQNPolicy.learn_group([self], GroupTrainingSession([session], lambda states: session.save_checkpoint(states[0]),
+                                                           session.checkpoint_every))
+
+    @staticmethod
+    def learn_group(policies: list[DQNPolicy], group: GroupTrainingSession) -> None:
+        """Train the policies of one preset together, one member per seed (``apsim train --seeds``).
+
+        Their networks are stacked and updated with batched operations
+        (:class:`~apsim.agents.group.GroupLearner`); each member keeps its own environment,
+        replay buffer, schedules, noise, gradient clipping and optimiser state, so a member's
+        results do not depend on its companions. Afterwards each policy holds its member's
+        online network.
+        """
+        from apsim.agents.group import GroupLearner
+
+        first, sessions = policies[0], group.members
+        if any(p.config != first.config or p.obs_dim != first.obs_dim for p in policies):
+            raise ValueError("the members of a group share one preset config and observation")
+        total = sessions[0].total_steps
+        check_memory(len(policies) * first.config.learner_memory(first.obs_dim, len(first.multipliers)),
+                     f"{len(policies)} learner(s) with buffer_size {first.config.buffer_size}")
+        learner = GroupLearner(first.obs_dim, len(first.multipliers), first.config,
+                               [training_agent_seed(p.seed) for p in policies], total,
+                               obs_shift=first.obs_shift, obs_scale=first.obs_scale)
+        states = [s.resume_state for s in sessions]
+        if any(state is None for state in states) and any(state is not None for state in states):
+            raise InputError("cannot resume a group in which only some members have a checkpoint; "
+                             "resume those members on their own")
+        try:
+            _train_members(learner, sessions, group, states, total)
+        finally:  # an interrupted group still acts with what it learnt so far
+            for k, policy in enumerate(policies):
+                policy.network = learner.member_network(k)
 
     def save(self, path: Path) -> None:
         save_checkpoint(Path(path), network_state(self.network))
@@ -133,11 +155,20 @@ class DQNPolicy:
             raise InputError(f"{path}: not a valid checkpoint for this agent ({type(err).__name__}: {detail})") from None
 
 
-def _factory(config: DQNFamilyConfig, scenario: Scenario, seed: int = 0) -> DQNPolicy:
-    return DQNPolicy(config, scenario, seed)
+def _train_members(learner, sessions: list[TrainingSession], group: GroupTrainingSession,
+                   states: list[dict | None], total: int) -> None:
+    """Run :func:`apsim.agents.group.train_group` with each member's session callbacks."""
+    from apsim.agents.group import train_group
 
-
-def register_presets(register) -> None:
-    """Register the eight presets of SPEC §4 (``dqn`` … ``rainbow``)."""
-    for spec in PRESETS.values():
-        register(spec.name, _factory, spec.config_cls, spec.summary, kind="learning")
+    train_group(
+        learner,
+        [s.make_env(num_envs=1) for s in sessions],
+        total,
+        seeds=[training_env_seed(s.seed) for s in sessions],
+        on_episode=lambda k, row: sessions[k].record_episode(
+            int(row["episode"]), int(row["step"]), float(row["return"]), int(row["length"])),
+        checkpoint_every=group.checkpoint_every,
+        on_checkpoint=group.save_checkpoints if group.checkpoint_every is not None else None,
+        resume_states=None if states[0] is None else states,
+        progress=lambda k, steps, episodes, recent: sessions[k].progress(steps, episodes, recent),
+    )

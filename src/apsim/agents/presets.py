@@ -110,3 +110,20 @@ PRESETS: dict[str, PresetSpec] = {
         _spec("rainbow", RainbowConfig),
     )
 }
+
+
+def make_dqn_policy(config: DQNFamilyConfig, scenario: Any, seed: int = 0) -> Any:
+    """The factory of every preset: a :class:`~apsim.agents.algorithm.DQNPolicy`.
+
+    torch is imported here, on first use, so that listing algorithms or evaluating a baseline
+    never pays for it.
+    """
+    from apsim.agents.algorithm import DQNPolicy
+
+    return DQNPolicy(config, scenario, seed)
+
+
+def register_presets(register) -> None:
+    """Register the eight presets of SPEC §4 (``dqn`` … ``rainbow``)."""
+    for spec in PRESETS.values():
+        register(spec.name, make_dqn_policy, spec.config_cls, spec.summary, kind="learning")

@@ -3,7 +3,7 @@ hooks that third-party packages implement."""
 
 from __future__ import annotations
 
-from apsim.agents.algorithm import register_presets
+from apsim.agents.presets import register_presets
 from apsim.agents.baselines import BasalConfig, BasalPolicy
 from apsim.envs.rewards import BUILTIN_REWARDS
 from apsim.plugins.hookspecs import hookimpl

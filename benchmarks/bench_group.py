@@ -1,0 +1,115 @@
+"""Cost of one gradient update when training seeds together (a script, not a test).
+
+For each preset: milliseconds per update of today's ``DQNAgent`` (the reference) and of the
+stacked ``GroupLearner`` with K = 1 and K = K_max members (default 3), with SPEC's batch of
+128; for the group also the cost per member, each as a ratio to the reference (the last
+column is the cost of K seeds trained together relative to K separate runs).
+
+All learners sample from buffers filled with the same transitions of the real environment
+(random actions). Each configuration is timed ``--repeats`` times, interleaved with the
+others, and the fastest repeat is reported, so that other jobs on the machine disturb the
+comparison as little as possible. One torch thread.
+
+    python benchmarks/bench_group.py
+    python benchmarks/bench_group.py --presets dqn rainbow --members 5 --updates 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from apsim.agents.algorithm import observation_normalisation
+from apsim.agents.dqn import DQNAgent
+from apsim.agents.group import GroupLearner
+from apsim.agents.loop import configure_torch
+from apsim.agents.presets import PRESETS
+from apsim.agents.replay import Transitions
+from apsim.envs.vector import T1DVectorEnv
+from apsim.scenario import default_scenario
+
+
+def collect(steps: int, gamma: float = 0.99, seed: int = 0) -> Transitions:
+    """One-step transitions of the default training env under random actions."""
+    env = T1DVectorEnv(num_envs=1, scenario=None, mode="train")
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    rows: dict[str, list] = {"obs": [], "action": [], "reward": [], "next_obs": [], "discount": []}
+    for _ in range(steps):
+        action = rng.integers(0, env.single_action_space.n, 1)
+        next_obs, reward, terminated, truncated, infos = env.step(action)
+        real_next = infos["final_obs"][0] if infos.get("_final_obs", [False])[0] else next_obs[0]
+        rows["obs"].append(obs[0])
+        rows["action"].append(int(action[0]))
+        rows["reward"].append(float(reward[0]))
+        rows["next_obs"].append(real_next)
+        rows["discount"].append(0.0 if terminated[0] else gamma)
+        obs = next_obs
+    return Transitions(
+        obs=np.asarray(rows["obs"], np.float32),
+        action=np.asarray(rows["action"], np.int64),
+        reward=np.asarray(rows["reward"], np.float32),
+        next_obs=np.asarray(rows["next_obs"], np.float32),
+        discount=np.asarray(rows["discount"], np.float32),
+    )
+
+
+def timer(update, updates: int):
+    """A function that makes ``updates`` updates and returns ms per update."""
+
+    def run() -> float:
+        started = time.perf_counter()
+        for _ in range(updates):
+            update()
+        return (time.perf_counter() - started) / updates * 1e3
+
+    return run
+
+
+def measure(name: str, members: int, data: Transitions, updates: int, repeats: int) -> dict[str, float]:
+    """Fastest ms per update of the reference agent and of groups of 1 and ``members``."""
+    config = PRESETS[name].make_config()
+    shift, scale = observation_normalisation(default_scenario())
+    obs_dim, n_actions = data.obs.shape[1], 3
+    agent = DQNAgent(obs_dim, n_actions, config, seed=0, total_steps=100_000, obs_shift=shift, obs_scale=scale)
+    agent.observe(data)
+    runs = {"agent": timer(agent.update, updates)}
+    for k in sorted({1, members}):
+        group = GroupLearner(obs_dim, n_actions, config, list(range(k)), 100_000, shift, scale)
+        for member in range(k):
+            group.observe(member, data)
+        runs[f"K={k}"] = timer(group.update, updates)
+    for run in runs.values():  # warm up
+        run()
+    best = {key: float("inf") for key in runs}
+    for _ in range(repeats):
+        for key, run in runs.items():
+            best[key] = min(best[key], run())
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--presets", nargs="*", default=list(PRESETS))
+    parser.add_argument("--members", type=int, default=3, help="K of the larger group (default 3)")
+    parser.add_argument("--updates", type=int, default=60, help="updates per timed repeat")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--transitions", type=int, default=5000, help="transitions in each buffer")
+    args = parser.parse_args()
+    configure_torch(1)
+    data = collect(args.transitions)
+    K = args.members
+    print(f"ms per update, batch 128, 1 torch thread, fastest of {args.repeats} × {args.updates} updates\n")
+    print(f"{'preset':<13} {'agent':>7} {'K=1':>7} {'÷agent':>7} {f'K={K}':>7} {'/member':>8} {'÷agent':>7}")
+    for name in args.presets:
+        ms = measure(name, K, data, args.updates, args.repeats)
+        agent, one, many = ms["agent"], ms["K=1"], ms[f"K={K}"]
+        print(
+            f"{name:<13} {agent:7.2f} {one:7.2f} {one / agent:7.2f} {many:7.2f} {many / K:8.2f} {many / K / agent:7.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
