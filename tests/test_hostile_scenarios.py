@@ -133,7 +133,8 @@ def test_a_fifo_scenario_is_refused_not_read(workdir, fifo, command):
 
 
 def test_a_fifo_or_device_experiment_is_refused(workdir, fifo):
-    refused(workdir, "experiment", fifo, culprit="pipe.yaml")
+    (line,) = refused(workdir, "experiment", fifo, culprit="pipe.yaml")
+    assert "not a regular file" in line and "not found" not in line
     for path in (fifo, Path(os.devnull), Path("/dev/zero")):
         with pytest.raises(InputError, match="not a regular file"):
             read_mapping(path)

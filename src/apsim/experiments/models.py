@@ -88,8 +88,8 @@ def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
 def load_experiment(path: Path, assignments: dict[str, Any] | None = None) -> tuple[Experiment, Scenario]:
     """The experiment in ``path`` with dotted ``--set`` assignments applied, and its scenario."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"experiment file {path} not found")
+    if not path.exists():
+        raise InputError(f"experiment file {path} not found")  # anything else read_mapping refuses by name
     data = read_mapping(path)
     for key, value in (assignments or {}).items():
         set_dotted(data, key, value)
