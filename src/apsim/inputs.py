@@ -7,6 +7,7 @@ memory. Every reader of scenario, experiment and run-record files goes through h
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 from pathlib import Path
@@ -69,3 +70,13 @@ def read_small_file(path: Path, limit: int = MAX_INPUT_BYTES) -> bytes:
     if len(data) > limit:
         raise InputError(f"{path}: larger than {limit} bytes; apsim reads files of at most {limit} bytes")
     return data
+
+
+def read_json(path: Path, limit: int = MAX_INPUT_BYTES) -> object:
+    """The JSON value in ``path`` (read as :func:`read_small_file` does); a file that is not
+    UTF-8 JSON is an InputError naming it."""
+    data = read_small_file(path, limit)
+    try:
+        return json.loads(data.decode("utf-8"))
+    except (ValueError, RecursionError) as err:  # ValueError: bad UTF-8, bad JSON, huge ints
+        raise InputError(f"{path}: unreadable ({type(err).__name__})") from None

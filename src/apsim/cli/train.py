@@ -17,7 +17,7 @@ from apsim.errors import InputError
 from apsim.plugins import plugin_versions
 from apsim.resources import check_threads
 from apsim.scenario import load_scenario
-from apsim.runs.train import train_group
+from apsim.runs.train import CHECKPOINT_EVERY, train_group
 
 
 class TrainingProgress:
@@ -68,7 +68,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
         out: Path = typer.Option(None, "--out", help="Run directory (default runs/<algo>-seed<N>/); with --seeds, the parent of the seeds' directories (default runs/)."),
         set_: list[str] = typer.Option(None, "--set", help="Override a config field: key=value (repeatable)."),
         resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run (every seed's, with --seeds) from its checkpoint."),
-        checkpoint_every: int = typer.Option(10_000, "--checkpoint-every", min=1, help="Steps between checkpoints."),
+        checkpoint_every: int = typer.Option(CHECKPOINT_EVERY, "--checkpoint-every", min=1, help="Steps between checkpoints."),
         threads: int = typer.Option(1, "--threads", min=1, help="Torch threads, at most the machine's cores (1 keeps results independent of the machine)."),
     ) -> None:
         """Train an agent; write config.json, model.pt and the learning curve (one run directory per seed)."""

@@ -35,11 +35,12 @@ from pydantic import ValidationError
 
 from apsim.artifacts.io import write_json
 from apsim.errors import ApsimError, InputError
+from apsim.inputs import read_json
 from apsim.experiments.models import Experiment
 from apsim.policy import AlgorithmRegistry
 from apsim.runs.evaluation import evaluation_record
 from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord, package_versions
-from apsim.runs.train import training_record
+from apsim.runs.train import CHECKPOINT_EVERY, training_record
 from apsim.scenario import Scenario
 
 
@@ -137,7 +138,7 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
             train_dir, reused, retrain = None, False, False
             if spec.kind == "learning":
                 expected = training_record(spec, config_model, scenario, steps=experiment.steps, seed=seed,
-                                           checkpoint_every=10_000)
+                                           checkpoint_every=CHECKPOINT_EVERY)
                 train_dir = out / "train" / name
                 if experiment.reuse:
                     candidate = RunDir(out.parent / experiment.reuse / "train" / name)
@@ -179,7 +180,7 @@ def _train_job(job: Job, spec, config, scenario: Scenario, experiment: Experimen
     modes: dict[str, list[Run]] = {"fresh": [], "resume": [], "replace": []}
     for run in job.runs:
         expected = training_record(spec, config, scenario, steps=experiment.steps, seed=run.seed,
-                                   checkpoint_every=10_000, plugin_versions=versions)
+                                   checkpoint_every=CHECKPOINT_EVERY, plugin_versions=versions)
         status = RunDir(run.train_dir).status(expected)
         if status == "complete":
             skipped.append(f"training {run.label}")
@@ -314,14 +315,10 @@ def check_output_dir(out: Path, experiment: Experiment, *, overwrite: bool = Fal
     record = out / EXPERIMENT_RECORD
     name = None
     if record.is_file():
-        import json
-
-        from apsim.inputs import read_small_file
-
         try:
-            data = json.loads(read_small_file(record).decode("utf-8"))
+            data = read_json(record)
             name = data["experiment"]["name"] if data.get("command") == "experiment" else None
-        except (InputError, ValueError, KeyError, TypeError, AttributeError):
+        except (InputError, KeyError, TypeError, AttributeError):
             name = None
     if name is None:
         raise InputError(f"--out {out}: not empty and not an apsim experiment's directory; "

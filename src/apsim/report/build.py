@@ -10,7 +10,6 @@ in memory; nothing written here is read back.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections import defaultdict
@@ -22,8 +21,8 @@ from apsim import __version__
 from apsim.artifacts import plots
 from apsim.artifacts.io import format_value, write_csv, write_json, write_text
 from apsim.errors import InputError
-from apsim.inputs import read_small_file
-from apsim.report.collect import EvaluationRun, TrainingRun, collect_runs, incomplete_runs
+from apsim.inputs import read_json
+from apsim.report.collect import EvaluationRun, TrainingRun, scan_runs
 from apsim.report.tables import (
     PAIRED_COLUMNS,
     PAIRED_METRICS,
@@ -134,8 +133,7 @@ def build_report(
     """
     out = Path(out)
     check_report_dir(out, overwrite=overwrite)
-    evaluations, trainings = collect_runs(folders)
-    left_out = incomplete_runs(folders)
+    evaluations, trainings, left_out = scan_runs(folders)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -177,8 +175,8 @@ def check_report_dir(out: Path, *, overwrite: bool = False) -> None:
         return
     marker = out / REPORT_RECORD
     try:
-        ours = json.loads(read_small_file(marker).decode("utf-8")).get("command") == "report"
-    except (InputError, ValueError, AttributeError):
+        ours = read_json(marker).get("command") == "report"
+    except (InputError, AttributeError):
         ours = False
     if not ours:
         raise InputError(f"--out {out}: not empty and not a report apsim wrote; choose another --out, "

@@ -149,25 +149,31 @@ def _records(folders: list[Path]):
             yield marker.parent, RunDir(marker.parent).read_record()
 
 
-def collect_runs(folders: list[Path]) -> tuple[list[EvaluationRun], list[TrainingRun]]:
-    """Every evaluation and finished training run under ``folders``.
-
-    Training runs still in progress (or stopped) are left out (their curves would be cut
-    short); :func:`incomplete_runs` lists them.
-    """
-    evaluations, trainings = [], []
+def scan_runs(folders: list[Path]) -> tuple[list[EvaluationRun], list[TrainingRun], list[Path]]:
+    """Every finished evaluation and training run under ``folders``, and the run directories
+    that did not finish (a training in progress or stopped, or files missing), in one pass."""
+    evaluations, trainings, incomplete = [], [], []
     for path, record in _records(folders):
-        if isinstance(record, EvaluationRecord):
-            if RunDir(path).status() == "complete":
-                evaluations.append(read_evaluation(path, record))
-        elif RunDir(path).status() == "complete":
+        if RunDir(path).status() != "complete":
+            incomplete.append(path)
+        elif isinstance(record, EvaluationRecord):
+            evaluations.append(read_evaluation(path, record))
+        else:
             trainings.append(read_training(path, record))
     if not evaluations and not trainings:
         raise InputError(f"no evaluation or training runs found under {', '.join(str(f) for f in folders)}")
+    return evaluations, trainings, incomplete
+
+
+def collect_runs(folders: list[Path]) -> tuple[list[EvaluationRun], list[TrainingRun]]:
+    """Every evaluation and finished training run under ``folders`` (see :func:`scan_runs`).
+
+    Training runs still in progress (or stopped) are left out: their curves would be cut short.
+    """
+    evaluations, trainings, _ = scan_runs(folders)
     return evaluations, trainings
 
 
 def incomplete_runs(folders: list[Path]) -> list[Path]:
-    """Run directories under ``folders`` that did not finish (a training in progress or
-    stopped, or a run whose files are missing)."""
+    """Run directories under ``folders`` that did not finish (see :func:`scan_runs`)."""
     return [path for path, _ in _records(folders) if RunDir(path).status() != "complete"]

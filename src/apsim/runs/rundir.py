@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import json
 import os
 import platform
 from collections.abc import Iterator, Sequence
@@ -36,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from apsim.artifacts.checkpoint import load_checkpoint, save_checkpoint
 from apsim.artifacts.io import read_csv, write_csv, write_json
 from apsim.errors import InputError, validation_problems
-from apsim.inputs import read_small_file
+from apsim.inputs import read_json
 from apsim.policy.contract import CURVE_COLUMNS
 
 RECORD_VERSION = 2
@@ -239,13 +238,7 @@ class RunDir:
             raise InputError(f"run directory {self.path} does not exist")
         if not path.exists():
             raise InputError(f"{path}: missing; is {self.path} an apsim run directory?")
-        try:
-            data = json.loads(read_small_file(path).decode("utf-8"))
-        except InputError:
-            raise
-        except (OSError, ValueError, RecursionError) as err:  # ValueError: bad UTF-8, bad JSON, huge ints
-            raise InputError(f"{path}: unreadable ({type(err).__name__})") from None
-        return parse_record(data, str(path))
+        return parse_record(read_json(path), str(path))
 
     def read_training_record(self) -> TrainingRecord:
         record = self.read_record()
@@ -351,7 +344,7 @@ class RunDir:
         wanted = None
         if marker.exists():
             try:
-                wanted = int(json.loads(read_small_file(marker).decode("utf-8"))["sequence"])
+                wanted = int(read_json(marker)["sequence"])
             except (InputError, ValueError, KeyError, TypeError):
                 raise InputError(f"{marker}: not an apsim group checkpoint marker") from None
             if wanted == 0:

@@ -30,6 +30,9 @@ from apsim.policy import AlgorithmSpec, GroupTrainingSession, TrainablePolicy, T
 from apsim.runs.rundir import RunDir, TrainingRecord, package_versions
 from apsim.scenario.models import Scenario
 
+CHECKPOINT_EVERY = 10_000
+"""Env steps between checkpoints unless asked otherwise (``apsim train``, experiments)."""
+
 TRAIN_OPTIONS_HINT = "pass --resume to continue an interrupted run, or choose another --out"
 
 ProgressFn = Callable[[int, int, float], None]
@@ -59,7 +62,7 @@ def training_record(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, 
 
 
 def train_run(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, *, steps: int, seed: int, out: Path,
-              resume: bool = False, overwrite: bool = False, checkpoint_every: int | None = 10_000,
+              resume: bool = False, overwrite: bool = False, checkpoint_every: int | None = CHECKPOINT_EVERY,
               plugin_versions: dict[str, str] | None = None, progress: ProgressFn | None = None,
               rewards: RewardRegistry | None = None) -> TrainingOutcome:
     """Train one seed of ``spec``'s algorithm into ``out`` (a group of one; see :func:`train_group`)."""
@@ -79,7 +82,7 @@ def train_group(
     outs: Sequence[Path],
     resume: bool = False,
     overwrite: bool = False,
-    checkpoint_every: int | None = 10_000,
+    checkpoint_every: int | None = CHECKPOINT_EVERY,
     plugin_versions: dict[str, str] | None = None,
     progress: ProgressFn | None = None,
     rewards: RewardRegistry | None = None,
