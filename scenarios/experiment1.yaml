@@ -1,7 +1,7 @@
 # Experiment 1 (SPEC §5): all eight agents and the basal baseline on the default scenario,
 # three actions. Run with: apsim experiment scenarios/experiment1.yaml --jobs 2
 name: experiment1
-scenario: thesis.yaml          # a path relative to this file, or a built-in scenario name
+scenario: default               # the built-in default scenario (scenarios/default.yaml)
 algorithms: [basal, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
 seeds: [0, 1, 2]
 steps: 100000

@@ -2,7 +2,7 @@
 # probabilities 0 and 0.1. Finished experiment-1 trainings beside this experiment's output
 # (runs/experiment1/ next to runs/experiment3/) are reused when their configuration matches.
 name: experiment3
-scenario: thesis.yaml
+scenario: default
 algorithms: [basal, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
 seeds: [0, 1, 2]
 steps: 100000

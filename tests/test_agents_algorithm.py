@@ -13,10 +13,10 @@ from apsim.agents.replay import ReplayBuffer
 from apsim.artifacts.checkpoint import save_checkpoint
 from apsim.errors import InputError
 from apsim.policy import Patients, TrainingSession
-from apsim.scenario import default_scenario
+from apsim.scenario import load_scenario
 from apsim.sim import PatientParameters, optimal_basal
 
-SCENARIO = default_scenario()
+SCENARIO = load_scenario("thesis")  # the study's 34-value observation, built by observations() below
 OBS_DIM = SCENARIO.control.bg_history_min + SCENARIO.control.action_history
 
 

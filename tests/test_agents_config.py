@@ -28,8 +28,9 @@ def test_defaults_are_the_shared_defaults_of_spec():
     assert (cfg.eps_start, cfg.eps_final, cfg.eps_decay) == (1.0, 0.01, 30_000)
     assert cfg.target_update_interval == 100
     assert cfg.loss == "mse"
-    assert (cfg.atoms, cfg.v_min, cfg.v_max) == (51, -100.0, 60.0)
-    assert (cfg.per_alpha, cfg.per_beta_start, cfg.per_beta_end) == (0.6, 0.4, 1.0)
+    # C51's support is derived from the scenario's reward unless given (SPEC §4)
+    assert (cfg.atoms, cfg.v_min, cfg.v_max) == (51, None, None)
+    assert (cfg.per_alpha, cfg.per_beta_start, cfg.per_beta_end, cfg.per_eps) == (0.6, 0.4, 1.0, 1e-3)
     assert cfg.noisy_sigma0 == 0.5
     assert cfg.effective_learning_starts == 128
     assert DQNFamilyConfig(learning_starts=500).effective_learning_starts == 500

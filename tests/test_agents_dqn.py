@@ -16,7 +16,8 @@ from apsim.agents.noisy import load_noise_state, noise_state
 from apsim.agents.presets import PRESETS
 from apsim.agents.replay import Transitions
 
-SMALL = {"batch_size": 16, "buffer_size": 256, "learning_starts": 16, "target_update_interval": 10}
+SMALL = {"batch_size": 16, "buffer_size": 256, "learning_starts": 16, "target_update_interval": 10,
+         "v_min": -600.0, "v_max": 100.0}  # C51 support: explicit, as no scenario is at hand
 
 
 def random_transitions(k, obs_dim, n_actions, seed=0):
@@ -207,7 +208,7 @@ def test_prioritized_loss_is_weighted_by_the_importance_weights():
     rng_state = copy.deepcopy(agent.rng.bit_generator.state)
     _, _, weights = agent.buffer.sample(agent.config.batch_size, agent.beta)
     agent.rng.bit_generator.state = rng_state  # the update draws this same minibatch
-    assert weights.min() < 0.5
+    assert weights.min() < 0.9 and weights.max() == 1.0  # unequal, normalised by the batch maximum
     assert agent.update()["loss"] == pytest.approx(weights.mean() * error**2, rel=1e-5)
 
 

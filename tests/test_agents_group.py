@@ -25,11 +25,14 @@ from apsim.artifacts.checkpoint import load_checkpoint, save_checkpoint
 from apsim.envs.vector import T1DVectorEnv
 from apsim.errors import InputError
 from apsim.episode.seeding import training_agent_seed, training_env_seed
-from apsim.scenario import default_scenario
+from apsim.scenario import load_scenario
 
 STEPS = 256
 CHECKPOINT = 128
-SHIFT, SCALE = observation_normalisation(default_scenario())
+#: The study's text: its terminating reward gives many short episodes, so a small budget
+#: crosses episode boundaries (autoreset, n-step flushes) several times.
+SCENARIO = load_scenario("thesis")
+SHIFT, SCALE = observation_normalisation(SCENARIO)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -43,7 +46,8 @@ def one_thread():
 def small_config(name: str):
     """The preset with a budget small enough for a test: learning starts after 40 steps,
     the ring buffer wraps and the target is copied several times."""
-    return PRESETS[name].make_config(batch_size=32, buffer_size=200, learning_starts=40, target_update_interval=50)
+    return PRESETS[name].make_config(batch_size=32, buffer_size=200, learning_starts=40, target_update_interval=50,
+                                     v_min=-600.0, v_max=100.0)  # C51 support: explicit, no scenario here
 
 
 def make_learner(name: str, run_seeds: list[int]) -> GroupLearner:
@@ -61,7 +65,7 @@ def make_learner(name: str, run_seeds: list[int]) -> GroupLearner:
 def run(name: str, run_seeds: list[int], resume_states=None, checkpoint_every=None):
     """Train a group of ``run_seeds``: (learner, per-member curves, checkpoints taken)."""
     learner = make_learner(name, run_seeds)
-    envs = [T1DVectorEnv(num_envs=1, scenario=None, mode="train") for _ in run_seeds]
+    envs = [T1DVectorEnv(num_envs=1, scenario=SCENARIO, mode="train") for _ in run_seeds]
     curves = [[] for _ in run_seeds]
     checkpoints = []
     results = train_group(
@@ -215,13 +219,13 @@ def test_loop_steps_as_todays_loop(name):
     cfg = small_config(name).model_copy(update={"learning_starts": 10**6})
     seed = 1
     agent = DQNAgent(len(SHIFT), 3, cfg, training_agent_seed(seed), STEPS, SHIFT, SCALE)
-    env = T1DVectorEnv(num_envs=1, scenario=None, mode="train")
+    env = T1DVectorEnv(num_envs=1, scenario=SCENARIO, mode="train")
     checkpoints = []
     result = train(agent, env, STEPS, seed=training_env_seed(seed), checkpoint_every=STEPS,
                    on_checkpoint=checkpoints.append)
 
     group = GroupLearner(len(SHIFT), 3, cfg, [training_agent_seed(seed)], STEPS, SHIFT, SCALE)
-    group_env = T1DVectorEnv(num_envs=1, scenario=None, mode="train")
+    group_env = T1DVectorEnv(num_envs=1, scenario=SCENARIO, mode="train")
     states = []
     (mine,) = train_group(group, [group_env], STEPS, seeds=[training_env_seed(seed)], checkpoint_every=STEPS,
                           on_checkpoint=states.append)
@@ -233,6 +237,6 @@ def test_loop_steps_as_todays_loop(name):
 
 def test_a_foreign_resume_state_is_an_input_error():
     learner = make_learner("dqn", [1])
-    env = T1DVectorEnv(num_envs=1, scenario=None, mode="train")
+    env = T1DVectorEnv(num_envs=1, scenario=SCENARIO, mode="train")
     with pytest.raises(InputError, match="checkpoint"):
         train_group(learner, [env], STEPS, resume_states=[{"loop": {"format": 1}}])

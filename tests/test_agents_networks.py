@@ -13,6 +13,9 @@ from apsim.agents.networks import QNetwork
 from apsim.agents.noisy import NoisyLinear, load_noise_state, noise_state, noisy_layers, reset_noise, scale_noise
 from apsim.agents.presets import PRESETS
 
+#: An explicit C51 support (the presets derive theirs from the scenario's reward).
+SUPPORT = {"v_min": -600.0, "v_max": 100.0}
+
 
 def gen(seed=0):
     return torch.Generator().manual_seed(seed)
@@ -76,7 +79,7 @@ def test_a_new_layer_draws_its_first_noise_after_its_weights():
 
 
 def test_network_noise_is_one_draw_split_in_layer_order():
-    net = QNetwork(4, 2, PRESETS["noisy"].make_config(hidden_size=8, hidden_layers=2), generator=gen())
+    net = QNetwork(4, 2, PRESETS["noisy"].make_config(hidden_size=8, hidden_layers=2, **SUPPORT), generator=gen())
     layers = noisy_layers(net)
     net.reset_noise(gen(6))
     z = scale_noise(torch.randn(sum(layer.in_features + layer.out_features for layer in layers), generator=gen(6)))
@@ -84,7 +87,7 @@ def test_network_noise_is_one_draw_split_in_layer_order():
 
 
 def test_noise_state_round_trip():
-    net = QNetwork(4, 2, PRESETS["noisy"].make_config(), generator=gen())
+    net = QNetwork(4, 2, PRESETS["noisy"].make_config(**SUPPORT), generator=gen())
     saved = noise_state(net)
     x = torch.randn(3, 4, generator=gen(1))
     y = net(x)
@@ -95,7 +98,7 @@ def test_noise_state_round_trip():
 
 # ---------------------------------------------------------------- architectures
 def test_dqn_is_a_plain_mlp_of_four_hidden_layers():
-    net = QNetwork(34, 3, PRESETS["dqn"].make_config(), generator=gen())
+    net = QNetwork(34, 3, PRESETS["dqn"].make_config(**SUPPORT), generator=gen())
     assert [shape(m) for m in linear_layers(net)] == [(34, 64, False)] + [(64, 64, False)] * 3 + [(64, 3, False)]
     assert sum(isinstance(m, nn.ReLU) for m in net.modules()) == 4
     assert net(torch.zeros(7, 34)).shape == (7, 3)
@@ -103,7 +106,7 @@ def test_dqn_is_a_plain_mlp_of_four_hidden_layers():
 
 @pytest.mark.parametrize("name", ["dueling", "dueling-ddqn", "per"])
 def test_dueling_has_two_streams_of_four_layers(name):
-    net = QNetwork(34, 3, PRESETS[name].make_config(), generator=gen())
+    net = QNetwork(34, 3, PRESETS[name].make_config(**SUPPORT), generator=gen())
     stream = [(34, 64, False)] + [(64, 64, False)] * 3
     assert [shape(m) for m in linear_layers(net.value)] == stream + [(64, 1, False)]
     assert [shape(m) for m in linear_layers(net.advantage)] == stream + [(64, 3, False)]
@@ -111,13 +114,13 @@ def test_dueling_has_two_streams_of_four_layers(name):
 
 
 def test_noisy_preset_has_every_linear_layer_noisy():
-    net = QNetwork(34, 3, PRESETS["noisy"].make_config(), generator=gen())
+    net = QNetwork(34, 3, PRESETS["noisy"].make_config(**SUPPORT), generator=gen())
     layers = linear_layers(net)
     assert len(layers) == 10 and all(isinstance(m, NoisyLinear) for m in layers)
 
 
 def test_categorical_has_two_plain_then_noisy_layers_and_an_atom_head():
-    net = QNetwork(34, 3, PRESETS["categorical"].make_config(), generator=gen())
+    net = QNetwork(34, 3, PRESETS["categorical"].make_config(**SUPPORT), generator=gen())
     assert [shape(m) for m in linear_layers(net)] == [
         (34, 64, False),
         (64, 64, False),
@@ -132,7 +135,7 @@ def test_categorical_has_two_plain_then_noisy_layers_and_an_atom_head():
 
 
 def test_rainbow_has_a_plain_shared_layer_then_three_noisy_layers_per_stream():
-    net = QNetwork(34, 3, PRESETS["rainbow"].make_config(), generator=gen())
+    net = QNetwork(34, 3, PRESETS["rainbow"].make_config(**SUPPORT), generator=gen())
     assert [shape(m) for m in linear_layers(net.trunk)] == [(34, 64, False)]
     assert [shape(m) for m in linear_layers(net.value)] == [(64, 64, True), (64, 64, True), (64, 51, True)]
     assert [shape(m) for m in linear_layers(net.advantage)] == [(64, 64, True), (64, 64, True), (64, 153, True)]
@@ -140,7 +143,7 @@ def test_rainbow_has_a_plain_shared_layer_then_three_noisy_layers_per_stream():
 
 @pytest.mark.parametrize("name", ["dueling", "rainbow"])
 def test_dueling_combination_subtracts_the_mean_advantage(name):
-    net = QNetwork(6, 4, PRESETS[name].make_config(), generator=gen()).eval()
+    net = QNetwork(6, 4, PRESETS[name].make_config(**SUPPORT), generator=gen()).eval()
     obs = torch.randn(5, 6, generator=gen(1))
     h = net.trunk(obs)
     value = net.value(h).view(5, 1, -1)
@@ -151,7 +154,7 @@ def test_dueling_combination_subtracts_the_mean_advantage(name):
 
 
 def test_input_is_normalised_inside_the_model():
-    cfg = PRESETS["dqn"].make_config()
+    cfg = PRESETS["dqn"].make_config(**SUPPORT)
     shift, scale = np.linspace(100, 200, 34), np.full(34, 50.0)
     normalised = QNetwork(34, 3, cfg, generator=gen(), obs_shift=shift, obs_scale=scale)
     plain = QNetwork(34, 3, cfg, generator=gen())
@@ -165,7 +168,7 @@ def test_input_is_normalised_inside_the_model():
 
 @pytest.mark.parametrize("name", list(PRESETS))
 def test_construction_is_seeded_and_leaves_the_global_rng_alone(name):
-    cfg = PRESETS[name].make_config()
+    cfg = PRESETS[name].make_config(**SUPPORT)
     before = torch.random.get_rng_state()
     a, b = (QNetwork(34, 3, cfg, generator=gen(7)) for _ in range(2))
     assert torch.equal(torch.random.get_rng_state(), before)
@@ -176,7 +179,7 @@ def test_construction_is_seeded_and_leaves_the_global_rng_alone(name):
 
 
 def test_a_copied_network_resets_its_own_noise():
-    net = QNetwork(4, 2, PRESETS["noisy"].make_config(), generator=gen())
+    net = QNetwork(4, 2, PRESETS["noisy"].make_config(**SUPPORT), generator=gen())
     twin = copy.deepcopy(net)
     before = noise_state(net)
     twin.reset_noise(gen(3))

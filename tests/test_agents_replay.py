@@ -93,15 +93,21 @@ def test_new_transitions_get_the_max_priority_seen_so_far():
 
 def test_importance_weights_equal_hand_computed_values():
     # alpha = 1: P(i) = p_i / 10 for p = (1, 2, 3, 4); N = 4, beta = 0.5
-    # w_i = (N P(i))^-β / (N P_min)^-β = (p_min / p_i)^β = (1, 1/√2, 1/√3, 1/2)
+    # w_i = (N P(i))^-β / max_{j in batch} (N P(j))^-β = (p_min,batch / p_i)^β (SPEC §4:
+    # normalised by the batch maximum), so with p = (1, 2, 3, 4): w_i = √(p_min,batch / p_i)
     buf = PrioritizedReplayBuffer(4, 2, np.random.default_rng(3), alpha=1.0, eps=0.0)
     buf.add(make_batch(4))
-    buf.update_priorities(np.arange(4), np.array([1.0, 2.0, 3.0, 4.0]))
-    expected = np.array([1.0, 1 / np.sqrt(2), 1 / np.sqrt(3), 0.5])
+    p = np.array([1.0, 2.0, 3.0, 4.0])
+    buf.update_priorities(np.arange(4), p)
+    seen_min = set()
     for _ in range(5):
         idx, batch, weights = buf.sample(8, beta=0.5)
-        np.testing.assert_allclose(weights, expected[idx], rtol=1e-6)
+        expected = np.sqrt(p[idx].min() / p[idx])
+        np.testing.assert_allclose(weights, expected, rtol=1e-6)
+        assert weights.max() == 1.0
         np.testing.assert_array_equal(batch.reward, idx.astype(np.float32))
+        seen_min.add(p[idx].min())
+    assert seen_min != {1.0}  # some batch lacked the rarest transition: its weights are not the global ones
     _, _, weights = buf.sample(8, beta=0.0)
     np.testing.assert_allclose(weights, 1.0)
 

@@ -32,6 +32,7 @@ import apsim.cli.train as cli_train
 from apsim.cli import build_app, main
 from apsim.plugins import AUTOLOAD_ENV, collect_algorithms, hookimpl, make_plugin_manager
 from apsim.scenario import load_scenario
+from apsim.scenario.loading import DEFAULT_SCENARIO
 from apsim.agents.loop import configure_torch
 from apsim.runs.train import train_group, train_run
 from helpers import captured
@@ -46,7 +47,8 @@ CONSENSUS = [
     "tir", "titr", "tbr70", "tbr54", "tar180", "tar250", "mean_bg", "sd_bg", "cv", "gmi", "lbgi", "hbgi",
     "basal_mean", "sigma_a", "tdi_U_day",
 ]
-SUMMARY_HEADER = [*SUMMARY_PREFIX, *(f"{m}_{s}" for m in CONSENSUS for s in ("mean", "sd")), "severe_hypo_episodes"]
+SUMMARY_HEADER = [*SUMMARY_PREFIX, *(f"{m}_{s}" for m in CONSENSUS for s in ("mean", "sd")), "severe_hypo_episodes",
+                  "hypo70_events", "hypo54_events"]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 MINUTES = 2160
 
@@ -264,7 +266,7 @@ def test_evaluate_writes_the_evaluation_directory(basal_eval):
     assert config["seed"] == 11
     assert config["algo"] == "basal"
     assert config["episodes"] == 3
-    assert config["scenario"]["name"] == "thesis"
+    assert config["scenario"]["name"] == DEFAULT_SCENARIO
     assert config["scenario"]["duration_min"] == MINUTES
     assert config["versions"]["apsim"] == apsim.__version__
     assert {"python", "numpy", "torch"} <= set(config["versions"])
@@ -296,7 +298,7 @@ def test_evaluate_episodes_and_summary_csv(basal_eval):
     header, rows = read_rows(out / "summary.csv")
     assert header == SUMMARY_HEADER
     [row] = rows
-    assert row["algo"] == "basal" and row["scenario"] == "thesis"
+    assert row["algo"] == "basal" and row["scenario"] == DEFAULT_SCENARIO
     assert int(row["episodes"]) == 3 and float(row["skip_prob"]) == 0.0
     tir = np.mean([float(r["tir"]) for r in read_rows(out / "episodes.csv")[1]])
     assert float(row["tir_mean"]) == pytest.approx(tir, rel=1e-4)
@@ -554,7 +556,9 @@ def test_train_writes_the_run_directory(trained_run):
     assert "Traceback" not in result.stderr
     assert result.stdout.strip() == "run"  # stdout: the run directory only
     assert sorted(p.name for p in run.iterdir()) == [
-        "config.json", "learning_curve.csv", "learning_curve.png", "model.pt", "timing.json"]
+        "config.json", "eval_curve.csv", "learning_curve.csv", "learning_curve.png", "model.pt", "timing.json"]
+    # the default evaluation curve (every 10 000 steps) has no row in a 300-step run
+    assert (run / "eval_curve.csv").read_text().splitlines() == ["step,episode,tir,tbr70,hypo54_events"]
     assert (run / "learning_curve.png").read_bytes()[:8] == PNG_MAGIC
     assert set(json.loads((run / "timing.json").read_text())) == {"train_seconds", "group_size"}
 
@@ -563,9 +567,10 @@ def test_train_writes_the_run_directory(trained_run):
     assert set(config["algo_config"]) == set(spec.config.model_fields)
     assert config["algo_config"] == spec.make_config().model_dump(mode="json")
     assert config["algo"] == "dqn" and config["seed"] == 3 and config["steps"] == 300
-    assert config["status"] == "complete" and config["record_version"] == 2
+    assert config["status"] == "complete" and config["record_version"] == 3
+    assert config["eval_every"] == 10_000 and config["eval_episodes"] == 5
     assert "train_seconds" not in config  # timings vary; the record must not
-    assert config["scenario"]["name"] == "thesis"
+    assert config["scenario"]["name"] == DEFAULT_SCENARIO
     assert config["versions"]["apsim"] == apsim.__version__
     assert config["versions"]["torch"] == torch.__version__
 
@@ -592,7 +597,7 @@ def test_evaluate_a_trained_run(capsys, trained_run, tmp_path):
     target = run / "eval-seed1000"  # the default: inside the run
     config = json.loads((target / "config.json").read_text())
     assert config["run"] == run.as_posix()
-    assert config["scenario"]["name"] == "thesis"
+    assert config["scenario"]["name"] == DEFAULT_SCENARIO
     assert len(read_rows(target / "episodes.csv")[1]) == 2
 
 

@@ -13,7 +13,7 @@ import apsim  # noqa: F401  (registers apsim/T1D-v0)
 from apsim.envs import ENV_ID, RewardRegistry, T1DEnv, T1DVectorEnv, builtin_rewards
 from apsim.envs.rewards import gaussian_reward, magni_risk
 from apsim.errors import InputError
-from apsim.scenario import default_scenario
+from apsim.scenario import default_scenario, load_scenario
 from apsim.sim import PatientParameters, optimal_basal
 from helpers import scenario_with
 
@@ -64,13 +64,20 @@ def test_check_env_in_rate_mode_warns_only_about_the_box():
 # --- observations and actions ----------------------------------------------------------------
 
 
+#: The source study's scenario as its text describes it: −1000 and termination outside [70, 180].
+THESIS = load_scenario("thesis")
+
+
 def test_reset_observation_is_the_steady_state():
-    env = gymnasium.make(ENV_ID)
+    env = gymnasium.make(ENV_ID)  # the default scenario: the study's 34 values, then IOB and the clock
     obs, info = env.reset(seed=0)
-    assert obs.shape == (34,) and obs.dtype == np.float32
+    assert obs.shape == (37,) and obs.dtype == np.float32
     assert obs in env.observation_space
     np.testing.assert_allclose(obs[:30], 108.0, rtol=1e-6)
-    np.testing.assert_allclose(obs[30:], B_STAR_70, rtol=1e-6)
+    np.testing.assert_allclose(obs[30:34], B_STAR_70, rtol=1e-6)
+    np.testing.assert_array_equal(obs[34:], [0.0, 0.0, 1.0])  # no insulin on board; 00:00 is (sin, cos) = (0, 1)
+    thesis_obs, _ = gymnasium.make(ENV_ID, scenario=THESIS).reset(seed=0)
+    np.testing.assert_array_equal(thesis_obs, obs[:34])
     assert info["b_star"] == pytest.approx(B_STAR_70, rel=1e-12)
     assert abs(info["b_star"] - 6.43) < 0.005
     assert info["minute"] == 0
@@ -89,11 +96,11 @@ def test_discrete_actions_are_multiples_of_b_star(scenario, multipliers, request
     for action, k in enumerate(multipliers):
         obs, _, _, _, info = env.step(action)
         assert info["basal_mU_min"] == pytest.approx(k * B_STAR_70, rel=1e-12)
-        assert obs[-1] == pytest.approx(k * B_STAR_70, rel=1e-6)  # newest rate last
+        assert obs[33] == pytest.approx(k * B_STAR_70, rel=1e-6)  # newest rate last (before any extras)
         assert obs in env.observation_space
     # The rate history holds the last four rates, oldest first.
     expected = [k * B_STAR_70 for k in ([1.0] * 4 + multipliers)[-4:]]
-    np.testing.assert_allclose(obs[30:], expected, rtol=1e-6)
+    np.testing.assert_allclose(obs[30:34], expected, rtol=1e-6)
 
 
 def test_observation_holds_the_last_30_readings_oldest_first():
@@ -150,7 +157,7 @@ def test_reward_at_steady_state_is_one():
 
 
 def test_penalty_and_termination_in_training():
-    env = gymnasium.make(ENV_ID, mode="train")
+    env = gymnasium.make(ENV_ID, scenario=THESIS, mode="train")
     _, rewards, flags, infos = run(env, [0] * 72, seed=0)
     # Without insulin the glucose climbs past 180 mg/dL within a few hours.
     assert flags[-1] == (True, False)
@@ -162,14 +169,14 @@ def test_penalty_and_termination_in_training():
 
 
 def test_low_glucose_is_penalised_too():
-    env = gymnasium.make(ENV_ID, mode="train")
+    env = gymnasium.make(ENV_ID, scenario=THESIS, mode="train")
     _, rewards, flags, infos = run(env, [2] * 72, seed=0)  # 3 b*
     assert flags[-1] == (True, False) and rewards[-1] == -1000.0
     assert infos[-1]["bg_mgdl"] < 70.0
 
 
 def test_evaluation_never_terminates():
-    env = gymnasium.make(ENV_ID, mode="eval")
+    env = gymnasium.make(ENV_ID, scenario=THESIS, mode="eval")
     _, rewards, flags, infos = run(env, [0] * 100, seed=0)
     assert len(flags) == 72
     assert all(f == (False, False) for f in flags[:-1]) and flags[-1] == (False, True)
@@ -183,7 +190,7 @@ def test_evaluation_never_terminates():
 
 
 def test_penalty_and_termination_are_settings():
-    s = scenario_with(reward__penalty=-5.0, reward__terminate=False, reward__range_mgdl=(70.0, 150.0))
+    s = scenario_with(reward__penalty=-5.0, reward__terminate="never", reward__range_mgdl=(70.0, 150.0))
     env = gymnasium.make(ENV_ID, scenario=s, mode="train")
     _, rewards, flags, infos = run(env, [0] * 72, seed=0)
     assert len(flags) == 72 and flags[-1] == (False, True)
@@ -199,7 +206,8 @@ def test_risk_reward_by_name():
     assert reward == pytest.approx(-float(magni_risk(np.array(108.0))), rel=1e-6)
     assert reward == pytest.approx(-10.0 * (3.5506 * (np.log(108.0) ** 0.8353 - 3.7932)) ** 2, rel=1e-6)
     assert reward < 0.0
-    assert builtin_rewards().names() == ["gaussian", "risk"]
+    assert builtin_rewards().names() == ["gaussian", "gaussian-safe", "risk"]
+    assert builtin_rewards().bounds("risk") is None  # unbounded: C51 needs explicit v_min/v_max
 
 
 def test_unknown_reward_lists_the_known_ones():
@@ -222,7 +230,7 @@ def test_custom_reward_from_a_fresh_registry():
     with pytest.raises(ValueError):
         registry.register("bonus", steady_bonus)
 
-    s = scenario_with(reward__kind="bonus")
+    s = scenario_with(reward__kind="bonus", reward__penalty=-1000.0, reward__terminate="out_of_range")
     with pytest.raises(InputError):
         T1DEnv(scenario=s)  # the default registry does not know it
     env = gymnasium.make(ENV_ID, scenario=s, rewards=registry)
@@ -273,7 +281,7 @@ def test_make_vec_gives_the_batched_env():
     assert venv.num_envs == 4
     assert venv.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
     obs, info = venv.reset(seed=0)
-    assert obs.shape == (4, 34) and obs in venv.observation_space
+    assert obs.shape == (4, 37) and obs in venv.observation_space
     np.testing.assert_allclose(info["b_star"], B_STAR_70)
     assert venv.action_space.shape == (4,)
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +36,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 STEPS, EPISODES = 200, 2
 TINY = ("--set", f"steps={STEPS}", "--set", f"evaluation.episodes={EPISODES}")
 EVAL_FILES = ["bg.csv", "config.json", "episodes.csv", "mean_bg.png", "summary.csv", "test_episode.png"]
-REPORT_FILES = ["agp.png", "comparison.csv", "comparison.md", "index.md", "learning_curves.png",
+REPORT_FILES = ["agp.png", "comparison.csv", "comparison.md", "eval_curves.png", "index.md", "learning_curves.png",
                 "mean_bg_grid.png", "paired.csv", "report.json"]
 
 
@@ -50,7 +49,8 @@ def write_experiment(folder: Path, name: str = "experiment1", **changes) -> Path
     folder.mkdir(parents=True, exist_ok=True)
     data = yaml.safe_load((SCENARIOS / f"{name}.yaml").read_text(encoding="utf-8"))
     data.update({"algorithms": ["basal", "dqn"], "seeds": [0], **changes})
-    shutil.copy(SCENARIOS / data["scenario"], folder / data["scenario"])
+    if (SCENARIOS / data["scenario"]).is_file():  # else a built-in scenario's name
+        shutil.copy(SCENARIOS / data["scenario"], folder / data["scenario"])
     path = folder / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path
@@ -246,7 +246,8 @@ def test_experiment_writes_trainings_evaluations_and_report(finished):
     record = json.loads((finished / "experiment.json").read_text())
     assert record["experiment"]["steps"] == STEPS and record["experiment"]["evaluation"]["episodes"] == EPISODES
     assert [(j["algo"], j["seed"]) for j in record["runs"]] == [("basal", 0), ("dqn", 0)]
-    assert record["jobs"] == [{"algo": "basal", "seeds": [0]}, {"algo": "dqn", "seeds": [0]}]
+    assert record["jobs"] == [{"arm": None, "algo": "basal", "seeds": [0]}, {"arm": None, "algo": "dqn", "seeds": [0]}]
+    assert [r["arm"] for r in record["runs"]] == [None, None]
 
 
 def test_rerun_skips_finished_work(finished, monkeypatch):
@@ -258,10 +259,8 @@ def test_rerun_skips_finished_work(finished, monkeypatch):
     monkeypatch.setattr(training_run, "train_group", fail_if_called("train_group"))
     monkeypatch.setattr(evaluate_run_module, "evaluate_policy", fail_if_called("evaluate_policy"))
 
-    started = time.perf_counter()
     code, _, err = run_apsim("experiment", path, *TINY, "--out", finished)
-    assert code == 0, err
-    assert time.perf_counter() - started < 30
+    assert code == 0, err  # nothing trained or evaluated again: both are replaced by failures above
     assert "reused: training" in err
     assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in before} == before
 
@@ -290,8 +289,8 @@ def test_interrupted_training_resumes_to_the_same_result(finished, tmp_path, mon
     [job] = [r for j in plan_jobs(experiment, scenario, registry, tmp_path / "out") if j.learning for r in j.runs]
     spec = registry.get("dqn")
 
-    def interrupt(steps, episodes, recent):
-        if steps >= 50:
+    def interrupt(steps, episodes, recent):  # after the checkpoint at 100 (and the first 72-step episode)
+        if steps >= 150:
             raise KeyboardInterrupt
 
     (tmp_path / "out").mkdir()  # what the interrupted experiment wrote before its jobs
@@ -299,7 +298,7 @@ def test_interrupted_training_resumes_to_the_same_result(finished, tmp_path, mon
         json.dumps({"command": "experiment", "experiment": experiment.model_dump(mode="json")}))
     with pytest.raises(KeyboardInterrupt):
         training_run.train_run(spec, spec.config.model_validate(job.config), scenario, steps=STEPS, seed=0,
-                               out=job.train_dir, checkpoint_every=50, progress=interrupt)
+                               out=job.train_dir, checkpoint_every=100, progress=interrupt)
     run = tmp_path / "out" / "train" / "dqn-seed0"
     assert job.train_dir == run
     assert (run / "checkpoint.pt").is_file() and not (run / "model.pt").exists()

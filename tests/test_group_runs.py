@@ -18,7 +18,7 @@ from apsim.scenario import load_scenario
 from helpers import read_rows, run_apsim
 
 STEPS = 300
-RUN_FILES = ["config.json", "learning_curve.csv", "learning_curve.png", "model.pt", "timing.json"]
+RUN_FILES = ["config.json", "eval_curve.csv", "learning_curve.csv", "learning_curve.png", "model.pt", "timing.json"]
 
 
 def same_weights(a, b) -> bool:
@@ -36,7 +36,8 @@ def test_a_seed_trained_with_companions_equals_the_seed_alone(tmp_path, name):
     assert code == 0, err
     member = tmp_path / "g" / f"{name}-seed1"
     assert sorted(p.name for p in member.iterdir()) == RUN_FILES  # exactly a single run's directory
-    assert (member / "learning_curve.csv").read_bytes() == (tmp_path / "alone" / "learning_curve.csv").read_bytes()
+    for file in ("learning_curve.csv", "eval_curve.csv"):
+        assert (member / file).read_bytes() == (tmp_path / "alone" / file).read_bytes(), file
     assert (member / "config.json").read_bytes() == (tmp_path / "alone" / "config.json").read_bytes()
     assert same_weights(member, tmp_path / "alone")
     assert json.loads((member / "timing.json").read_text())["group_size"] == 3
@@ -77,7 +78,8 @@ def test_an_interrupted_group_resumes_to_the_uninterrupted_result(tmp_path):
     assert code == 0, err
     for k in (0, 1):
         resumed, whole = tmp_path / "i" / f"dqn-seed{k}", tmp_path / "u" / f"dqn-seed{k}"
-        assert (resumed / "learning_curve.csv").read_bytes() == (whole / "learning_curve.csv").read_bytes()
+        for name in ("learning_curve.csv", "eval_curve.csv"):
+            assert (resumed / name).read_bytes() == (whole / name).read_bytes(), name
         assert same_weights(resumed, whole)
         assert sorted(p.name for p in resumed.iterdir()) == RUN_FILES  # checkpoints and marker removed
 

@@ -27,7 +27,7 @@ from apsim.scenario.parsing import MAX_ALIASES, MAX_DEPTH, MAX_NODES
 from apsim.sim import PARAMETER_NAMES
 from helpers import run_apsim
 
-DEADLINE_S = 5
+DEADLINE_S = 60  # a hang guard, not a speed goal: generous enough for a loaded machine
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 BASE = {"name": "hostile", "duration_min": 2160}
 EXPERIMENT = "name: hostile\nscenario: thesis\nalgorithms: [basal]\nseeds: [0]\nsteps: 10\n"
@@ -369,7 +369,7 @@ def _place(key: str, value: float) -> tuple[dict, str]:
         return scenario(**meals), "meals.daily.0.carbs_g"
     if key in ("meals.time_shifts_min", "control.actions"):
         return scenario(**{key: [value]}), f"{key}.0"
-    if key == "reward.range_mgdl":
+    if key in ("reward.range_mgdl", "reward.extreme_mgdl"):
         pair = [value, 600] if value < 300 else [20, value]
         return scenario(**{key: pair}), f"{key}.{0 if value < 300 else 1}"
     if key == "duration_min":

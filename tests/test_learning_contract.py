@@ -24,13 +24,13 @@ from apsim.agents.loop import configure_torch
 from apsim.agents.presets import PRESETS
 from apsim.plugins import collect_algorithms, make_plugin_manager
 from apsim.policy import Patients, TrainingSession
-from apsim.scenario import default_scenario
+from apsim.scenario import load_scenario
 from apsim.sim import PatientParameters, optimal_basal
 from helpers import run_apsim
 
 REGISTRY = collect_algorithms(make_plugin_manager(autoload=False))
 LEARNING = [spec.name for spec in REGISTRY.specs() if spec.kind == "learning"]
-SCENARIO = default_scenario()
+SCENARIO = load_scenario("thesis")  # the study's 34-value observation, which the bandit imitates
 N_ACTIONS = len(SCENARIO.control.actions)
 OBS_DIM = SCENARIO.control.bg_history_min + SCENARIO.control.action_history
 B_STAR = float(optimal_basal(PatientParameters.from_weights(SCENARIO.patient.weight_kg))[0])
@@ -40,7 +40,7 @@ B_STAR = float(optimal_basal(PatientParameters.from_weights(SCENARIO.patient.wei
 FAST = {"batch_size": 32, "buffer_size": 2000, "learning_starts": 64, "target_update_interval": 20,
         "eps_decay": 200, "lr": 3e-3, "hidden_size": 32, "hidden_layers": 2}
 STEPS = 600
-#: A C51 support matched to the bandit's returns in [−1, 1] (the T1D support is [−100, 60]).
+#: A C51 support matched to the bandit's returns in [−1, 1] (on the T1D env it follows from the reward).
 BANDIT_SUPPORT = {"v_min": -2.0, "v_max": 2.0}
 
 

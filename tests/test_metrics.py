@@ -10,7 +10,9 @@ from hypothesis.extra.numpy import arrays
 
 from apsim import metrics
 from apsim.metrics import (
+    CONSENSUS_COLUMNS,
     EPISODE_COLUMNS,
+    EVENT_COLUMNS,
     SUMMARY_COLUMNS,
     episode_metrics,
     first_n_metrics,
@@ -172,7 +174,7 @@ def test_single_episode_sd_across_is_zero():
     # One episode [100, 200]: nothing to spread across, so every *_sd is 0.0,
     # while the within-episode sd_bg_mean is still 50.
     s = _summary([[100.0, 200.0]])
-    assert all(s[f"{name}_sd"] == 0.0 for name in EPISODE_COLUMNS)
+    assert all(s[f"{name}_sd"] == 0.0 for name in CONSENSUS_COLUMNS)
     assert s["sd_bg_mean"] == pytest.approx(50.0)
 
 
@@ -313,14 +315,25 @@ def test_summary_keys_follow_summary_columns():
         "tbr_14",
     )
     assert SUMMARY_COLUMNS[8:12] == ("tir_mean", "tir_sd", "titr_mean", "titr_sd")
-    assert SUMMARY_COLUMNS[-3:] == ("tdi_U_day_mean", "tdi_U_day_sd", "severe_hypo_episodes")
-    # 5 mean-trace + 3 first-14 + 2 * 15 consensus + 1 count = 39 columns.
-    assert len(SUMMARY_COLUMNS) == 39
-    assert all(isinstance(v, float) for k, v in s.items() if k != "severe_hypo_episodes")
+    # SPEC section 6: after the consensus means and SDs come the three counts, in this order.
+    assert SUMMARY_COLUMNS[-5:] == (
+        "tdi_U_day_mean",
+        "tdi_U_day_sd",
+        "severe_hypo_episodes",
+        "hypo70_events",
+        "hypo54_events",
+    )
+    # 5 mean-trace + 3 first-14 + 2 * 15 consensus + 3 counts = 41 columns.
+    assert len(SUMMARY_COLUMNS) == 41
+    # Event counts are summed, not summarised by mean and SD.
+    assert not any(k.startswith("hypo") and k.endswith(("_mean", "_sd")) for k in SUMMARY_COLUMNS)
+    counts = {"severe_hypo_episodes", "hypo70_events", "hypo54_events"}
+    assert all(type(s[k]) is int for k in counts)
+    assert all(isinstance(v, float) for k, v in s.items() if k not in counts)
 
 
 def test_episode_columns_match_spec_and_episode_metrics():
-    assert EPISODE_COLUMNS == (
+    assert CONSENSUS_COLUMNS == (
         "tir",
         "titr",
         "tbr70",
@@ -337,9 +350,12 @@ def test_episode_columns_match_spec_and_episode_metrics():
         "sigma_a",
         "tdi_U_day",
     )
+    assert EVENT_COLUMNS == ("hypo70_events", "hypo54_events")
+    assert EPISODE_COLUMNS == CONSENSUS_COLUMNS + EVENT_COLUMNS
     m = _episodes(np.full((3, 10), 120.0))
     assert tuple(m) == EPISODE_COLUMNS
     assert all(v.shape == (3,) for v in m.values())
+    assert all(m[name].dtype == np.int64 for name in EVENT_COLUMNS)
 
 
 def test_summary_hand_values_two_episodes():
@@ -403,6 +419,7 @@ def test_mean_trace_and_first_n_validate_glucose():
 
 def test_public_api_is_exported():
     for name in ("episode_metrics", "mean_trace_metrics", "first_n_metrics", "summary",
-                 "time_in_range", "risk_index", "EPISODE_COLUMNS", "SUMMARY_COLUMNS"):
+                 "time_in_range", "risk_index", "hypo_events", "EPISODE_COLUMNS",
+                 "SUMMARY_COLUMNS", "CONSENSUS_COLUMNS", "EVENT_COLUMNS"):
         assert name in metrics.__all__
         assert hasattr(metrics, name)

@@ -419,6 +419,82 @@ def test_plot_agp_rejects_bin_that_does_not_divide_day(tmp_path, rng):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_mean_bg_grid_and_agp_take_a_number_of_columns(rng):
+    panels = {f"arm{a}: {algo}": synthetic_bg(rng, 2, 120) for a in (1, 2) for algo in ("basal", "dqn", "ddqn", "c51")}
+    for draw in (plots.draw_mean_bg_grid, plots.draw_agp):
+        kwargs = {"minutes_per_day": 120, "bin_minutes": 1} if draw is plots.draw_agp else {}
+        figure = draw(panels, "t", ncols=4, **kwargs)
+        visible = [ax for ax in figure.axes if ax.get_visible()]
+        assert len(figure.axes) == len(visible) == 8  # 2 rows of 4: one row per arm
+        rows = {round(ax.get_position().y0, 3) for ax in visible[:4]}
+        assert len(rows) == 1 and visible[4].get_position().y0 < visible[0].get_position().y0
+        assert [ax.get_title() for ax in visible[4:]] == [f"arm2: {a} (n=2)" for a in ("basal", "dqn", "ddqn", "c51")]
+        assert len(draw(panels, "t", **kwargs).axes) == 9  # the default: 3 columns
+
+
+# ----------------------------------------------------------------------------- evaluation curves
+
+
+def eval_rows(steps, per_episode_tir, per_episode_tbr):
+    """eval_curve.csv rows of one seed as (steps, tir, tbr70): every step × episode."""
+    n = len(per_episode_tir[0])
+    return (np.repeat(steps, n), np.concatenate(per_episode_tir), np.concatenate(per_episode_tbr))
+
+
+def test_eval_curves_mean_over_episodes_then_seeds():
+    steps = [10_000, 20_000, 30_000]
+    seed0 = eval_rows(steps, [[40, 50], [60, 70], [80, 90]], [[2, 4], [1, 1], [0, 0]])  # means 45, 65, 85
+    seed1 = eval_rows(steps, [[50, 60], [70, 80], [90, 100]], [[4, 6], [1, 3], [0, 2]])  # means 55, 75, 95
+    shuffled = tuple(np.asarray(c)[::-1] for c in seed1)  # row order does not matter
+    figure = plots.draw_eval_curves({"": {"dqn": [seed0, shuffled], "ddqn": [seed0]}}, "Eval")
+    ax_tir, ax_tbr = figure.axes
+    assert figure.get_suptitle() == "Eval" and ax_tir.get_title() == ""
+    assert_allclose(line(ax_tir, "dqn (2 seeds)").get_xydata(), np.column_stack([steps, [50, 70, 90]]))
+    assert_allclose(line(ax_tir, "ddqn (1 seed)").get_ydata(), [45, 65, 85])
+    [dqn_band] = ax_tir.collections  # one seed: no band
+    x, lower, upper = band(dqn_band)
+    assert_allclose(x, steps)
+    assert_allclose(upper - lower, 2 * np.sqrt(50))  # seeds 10 apart: SD (ddof 1) = √50
+    tbr = [ln for ln in ax_tbr.lines if len(ln.get_xdata()) == 3]
+    assert_allclose(tbr[0].get_ydata(), [4, 1.5, 0.5])
+    assert_allclose(tbr[1].get_ydata(), [3, 1, 0])
+    assert tbr[0].get_color() == line(ax_tir, "dqn (2 seeds)").get_color()
+    assert (ax_tir.get_ylabel(), ax_tbr.get_ylabel(), ax_tbr.get_xlabel()) == (
+        "TIR 70-180 (%)", "TBR <70 (%)", "training step")
+    assert legend_texts(ax_tir) == ["dqn (2 seeds)", "ddqn (1 seed)"]
+
+
+def test_eval_curves_one_column_per_scenario_with_colours_kept():
+    one = eval_rows([100, 200], [[50], [60]], [[1], [2]])
+    figure = plots.draw_eval_curves({"careful": {"dqn": [one], "c51": [one]}, "sloppy": {"c51": [one]}}, "t")
+    tir_careful, tir_sloppy, tbr_careful, tbr_sloppy = figure.axes
+    assert (tir_careful.get_title(), tir_sloppy.get_title()) == ("careful", "sloppy")
+    assert line(tir_sloppy, "c51 (1 seed)").get_color() == line(tir_careful, "c51 (1 seed)").get_color()
+    assert line(tir_careful, "dqn (1 seed)").get_color() != line(tir_careful, "c51 (1 seed)").get_color()
+    assert tir_sloppy.get_shared_y_axes().joined(tir_careful, tir_sloppy)
+    assert tbr_sloppy.get_xlabel() == "training step"
+
+
+def test_eval_curves_of_seeds_without_a_common_step_and_without_data():
+    early = eval_rows([100, 200], [[50], [60]], [[1], [2]])
+    late = eval_rows([300, 400], [[70], [80]], [[3], [4]])
+    ax_tir, _ = plots.draw_eval_curves({"": {"dqn": [early, late], "none": [([], [], [])]}}, "t").axes
+    assert legend_texts(ax_tir) == ["dqn (seeds do not overlap)"]
+    curves = [ln for ln in ax_tir.lines if list(ln.get_xdata()) != [0, 1]]  # not the 100 % guide
+    assert [list(ln.get_xdata()) for ln in curves] == [[100, 200], [300, 400]]
+    assert len(ax_tir.collections) == 0
+    for panels in ({}, {"": {"dqn": [([], [], [])]}}):
+        [ax] = plots.draw_eval_curves(panels, "nothing").axes
+        assert texts(ax) == ["no data"] and ax.get_title() == "nothing"
+
+
+def test_eval_curves_reject_mismatched_columns():
+    with pytest.raises(ValueError, match="tir"):
+        plots.draw_eval_curves({"": {"dqn": [([1, 2], [50.0], [1.0, 2.0])]}}, "bad")
+    with pytest.raises(ValueError, match="steps, tir, tbr70"):
+        plots.draw_eval_curves({"": {"dqn": [([1, 2], [50.0, 60.0])]}}, "bad")
+
+
 # ----------------------------------------------------------------------------- PNG files
 
 
@@ -439,6 +515,7 @@ def _figure_cases():
         "learning_curves": (({"dqn": [([10, 20, 30], [1.0, 3.0, 2.0])]}, "t"), {}),
         "mean_bg_grid": (({"a": episodes, "b": episodes[:1]}, "t"), {}),
         "agp": (({"a": episodes}, "t", 240), {"bin_minutes": 30}),
+        "eval_curves": (({"": {"dqn": [([10, 10, 20, 20], [50.0, 60.0, 70.0, 80.0], [1.0, 2.0, 0.0, 1.0])]}}, "t"), {}),
     }
 
 

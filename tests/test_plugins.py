@@ -204,9 +204,25 @@ def test_hook_register_rewards():
     pm = make_plugin_manager(plugins=[ConstantPlugin()], autoload=False)
     registry = collect_rewards(pm)
     assert pm.warnings == []
-    assert registry.names() == sorted(["gaussian", "risk", REWARD_NAME])  # built-ins come through the hook too
+    # built-ins come through the hook too
+    assert registry.names() == sorted(["gaussian", "gaussian-safe", "risk", REWARD_NAME])
     assert registry.get(REWARD_NAME) is quarter_reward
-    assert {s.name: s.package for s in registry.specs()} == {"gaussian": "apsim", "risk": "apsim", REWARD_NAME: "test"}
+    assert {s.name: s.package for s in registry.specs()} == {
+        "gaussian": "apsim", "gaussian-safe": "apsim", "risk": "apsim", REWARD_NAME: "test",
+    }
+    # The built-ins' bounds come through the hook; a plugin calling register(name, fn, summary)
+    # without bounds still works and declares none.
+    assert {s.name: s.bounds for s in registry.specs()} == {
+        "gaussian": (0.0, 1.0), "gaussian-safe": (-6.0, 1.0), "risk": None, REWARD_NAME: None,
+    }
+
+    class Bounded(Plugin):
+        @hookimpl
+        def register_rewards(self, register):
+            register("test-bounded", quarter_reward, "declares its bounds", bounds=(0, 0.5))
+
+    bounded = collect_rewards(make_plugin_manager(plugins=[Bounded("bounded")], autoload=False))
+    assert bounded.bounds("test-bounded") == (0.0, 0.5)
     # Each collection fills a new registry: nothing global remembers the plugin's reward.
     assert REWARD_NAME not in collect_rewards(make_plugin_manager(autoload=False))
 
@@ -226,7 +242,7 @@ def test_collecting_rewards_twice_is_harmless():
     registry = collect_rewards(pm, registry=RewardRegistry())
     collect_rewards(pm, registry=registry)
     assert pm.warnings == []
-    assert registry.names() == sorted(["gaussian", "risk", REWARD_NAME])
+    assert registry.names() == sorted(["gaussian", "gaussian-safe", "risk", REWARD_NAME])
 
 
 def test_a_reward_name_taken_by_another_function_is_a_warning():
@@ -335,7 +351,7 @@ def test_a_plugin_raising_in_its_hook_costs_one_warning():
     assert registry.names() == BUILTIN_ALGORITHMS + ["const-basal"]
     rewards = collect_rewards(pm, registry=RewardRegistry())
     assert pm.warnings[1] == "plugin 'raiser' failed in register_rewards: RuntimeError: boom in rewards"
-    assert rewards.names() == sorted(["gaussian", "risk", REWARD_NAME])
+    assert rewards.names() == sorted(["gaussian", "gaussian-safe", "risk", REWARD_NAME])
 
 
 def test_a_duplicate_algorithm_name_keeps_the_first_registration():

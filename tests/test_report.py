@@ -25,11 +25,11 @@ from apsim.sim import Simulator
 from apsim.report import build_report
 from apsim.report.collect import collect_runs
 from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord
-from apsim.scenario import default_scenario
+from apsim.scenario import load_scenario
 from helpers import read_rows, run_apsim
 
 MINUTES = 2160
-SCENARIO = default_scenario().model_dump(mode="json")  # its episodes last MINUTES
+SCENARIO = load_scenario("thesis").model_dump(mode="json")  # its episodes last MINUTES
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 REPORT_FILES = ["agp.png", "comparison.csv", "comparison.md", "index.md", "learning_curves.png",
                 "mean_bg_grid.png", "paired.csv", "report.json"]
@@ -124,8 +124,8 @@ def markdown_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
 def column(tables, name: str) -> dict[str, str]:
     """``algo -> cell`` of column ``name`` in the one table that has it."""
     [(header, body)] = [(h, b) for h, b in tables if name in h]
-    j = header.index(name)
-    return {row[0]: row[j] for row in body}
+    j, algo = header.index(name), header.index("algo")
+    return {row[algo]: row[j] for row in body}
 
 
 @pytest.fixture
@@ -220,6 +220,8 @@ def test_comparison_rows_are_mean_and_sd_across_seeds(tmp_path, no_simulation):
     assert [(r["algo"], float(r["skip_prob"]), int(r["n_seeds"])) for r in rows] == [
         ("basal", 0.0, 1), ("basal", 0.1, 1), ("ddqn", 0.0, 1), ("dqn", 0.0, 3), ("dqn", 0.1, 3),
     ]
+    assert list(rows[0])[:4] == ["scenario", "algo", "skip_prob", "n_seeds"]
+    assert {r["scenario"] for r in rows} == {"thesis"}
 
     def summaries(algo: str, skip: float) -> list[dict[str, str]]:
         found = []
@@ -248,7 +250,7 @@ def test_best_values_are_marked_within_each_skip_probability(tmp_path, no_simula
     build_report([tmp_path / "runs"], tmp_path / "out")
     tables = markdown_tables((tmp_path / "out" / "comparison.md").read_text(encoding="utf-8"))
     [(header, body)] = [(h, b) for h, b in tables if "tir_mean" in h]
-    cells = {(row[0], row[1]): row[header.index("tir_mean")] for row in body}
+    cells = {(row[1], row[2]): row[header.index("tir_mean")] for row in body}
     assert cells == {("basal", "0"): "80.00", ("basal", "0.1"): "60.00",
                      ("dqn", "0"): "**90.00**", ("dqn", "0.1"): "**70.00**"}
 
@@ -269,7 +271,7 @@ def test_comparison_md_marks_the_best_value_of_each_column(tmp_path, no_simulati
         make_eval(tmp_path / "runs" / algo, algo, summary=summary)
     build_report([tmp_path / "runs"], tmp_path / "out")
     tables = markdown_tables((tmp_path / "out" / "comparison.md").read_text(encoding="utf-8"))
-    assert [row[0] for row in tables[0][1]] == ["basal", "ddqn", "dqn"]  # basal first
+    assert [row[1] for row in tables[0][1]] == ["basal", "ddqn", "dqn"]  # basal first
 
     def bold(name: str) -> list[str]:
         return sorted(algo for algo, cell in column(tables, name).items() if cell.startswith("**"))
@@ -285,7 +287,7 @@ def test_comparison_md_marks_the_best_value_of_each_column(tmp_path, no_simulati
     assert column(tables, "mean_bg_mean")["ddqn"] == "**112.00**"
     assert column(tables, "tir_mean")["basal"] == "60.00"
     for header, body in tables:  # exactly one best per ranked column (no ties here)
-        for j, name in enumerate(header[3:], start=3):
+        for j, name in enumerate(header[4:], start=4):
             marked = [row[0] for row in body if row[j].startswith("**")]
             assert len(marked) <= 1, name
 
@@ -297,7 +299,7 @@ def test_comparison_md_shows_mean_and_sd_across_seeds(tmp_path, no_simulation):
     tables = markdown_tables((tmp_path / "out" / "comparison.md").read_text(encoding="utf-8"))
     assert column(tables, "tir_mean")["dqn"] == "**64.00 ± 4.00**"
     header, [row] = tables[0]
-    assert header[:3] == ["algo", "skip", "n"] and row[:3] == ["dqn", "0", "3"]
+    assert header[:4] == ["scenario", "algo", "skip", "n"] and row[:4] == ["thesis", "dqn", "0", "3"]
 
 
 # --------------------------------------------------------------------------- paired against basal
@@ -305,7 +307,7 @@ def test_comparison_md_shows_mean_and_sd_across_seeds(tmp_path, no_simulation):
 
 def paired(tmp_path: Path) -> dict[tuple[str, float], dict[str, float]]:
     build_report([tmp_path / "runs"], tmp_path / "out")
-    return {(r["algo"], float(r["skip_prob"])): {k: float(v) for k, v in r.items() if k != "algo"}
+    return {(r["algo"], float(r["skip_prob"])): {k: float(v) for k, v in r.items() if k not in ("scenario", "algo")}
             for r in read_rows(tmp_path / "out" / "paired.csv")}
 
 
@@ -389,9 +391,9 @@ def test_figures_and_index(tmp_path, no_simulation):
     tables = markdown_tables(index)
     comparison = [t for t in tables if "tir_mean" in t[0]]
     assert len(comparison) == 1
-    assert [row[0] for row in comparison[0][1]] == ["basal", "basal", "ddqn", "dqn", "dqn"]
+    assert [row[1] for row in comparison[0][1]] == ["basal", "basal", "ddqn", "dqn", "dqn"]
     [pairs] = [t for t in tables if any(cell.startswith("Δtir") for cell in t[0])]
-    assert sorted((row[0], row[1]) for row in pairs[1]) == [("ddqn", "0"), ("dqn", "0"), ("dqn", "0.1")]
+    assert sorted((row[1], row[2]) for row in pairs[1]) == [("ddqn", "0"), ("dqn", "0"), ("dqn", "0.1")]
     assert markdown_tables((out / "comparison.md").read_text(encoding="utf-8"))[0] == \
         [t for t in tables if "tir_mean_trace" in t[0]][0]
 
@@ -409,7 +411,8 @@ def test_index_holds_comparison_md_and_the_paired_csv_values(tmp_path, no_simula
     [row] = read_rows(out / "paired.csv")
     assert row["tir_diff"] == "1.235"
     [pairs] = [t for t in markdown_tables(index) if any(cell.startswith("Δtir") for cell in t[0])]
-    assert pairs[1] == [["dqn", "0", "1", "+1.24 [+1.24, +1.24]", "-2.00 [-2.00, -2.00]", "+0.00 [+0.00, +0.00]"]]
+    assert pairs[1] == [["thesis", "dqn", "0", "1", "+1.24 [+1.24, +1.24]", "-2.00 [-2.00, -2.00]",
+                         "+0.00 [+0.00, +0.00]"]]
 
 
 def test_training_runs_alone_give_learning_curves(tmp_path, no_simulation):

@@ -59,79 +59,86 @@ def with_change(path: str, value) -> dict:
 # --- the default scenario --------------------------------------------------------------------
 
 
-def test_default_scenario_is_the_spec():
-    s = default_scenario()
+def test_thesis_scenario_is_the_spec():
+    s = load_scenario("thesis")
     assert s.name == "thesis"
     assert s.duration_min == 2160 and s.n_steps == 72
+    assert s.model.variant == "hovorka2004"
     assert s.patient.weight_kg == 70 and s.patient.params == {}
     assert [(m.time, m.carbs_g) for m in s.meals.daily] == [("08:00", 40), ("12:00", 80), ("18:00", 60), ("22:00", 30)]
     assert [m.minute_of_day for m in s.meals.daily] == [480, 720, 1080, 1320]
     assert s.meals.carbs_noise_g == 20
     assert s.meals.time_shifts_min == [-30, 0, 30]
-    assert s.meals.duration_min == 1
+    assert s.meals.duration_min == 1 and s.meals.repeat_daily
     assert (s.bolus.carb_ratio_g_per_U, s.bolus.carb_error, s.bolus.skip_prob) == (30, 0.3, 0.0)
-    assert s.sensor.kind == "ideal"
+    assert s.bolus.skip_mode == "per_bolus"
+    assert s.sensor.kind == "ideal" and s.sensor.metrics_on == "plasma"
     assert s.pump.max_basal_mU_min == 100
     c = s.control
     assert (c.step_min, c.bg_history_min, c.action_history, c.actions) == (30, 30, 4, [0, 1, 3])
     r = s.reward
     assert (r.kind, r.target_mgdl, r.sigma_mgdl, tuple(r.range_mgdl), r.penalty, r.terminate) == (
-        "gaussian", 108, 30, (70, 180), -1000, True,
+        "gaussian", 108, 30, (70, 180), -1000, "out_of_range",
     )
-    # The model defaults are the same scenario, so a minimal file means the thesis setup.
-    assert Scenario(name="thesis") == s
+    assert tuple(r.extreme_mgdl) == (40, 400) and r.termination_range_mgdl == (70, 180)
+    assert c.observe.extras == [] and c.observe.iob_duration_min == 300
     assert "thesis" in builtin_names()
-    assert load_scenario(None) == s == load_scenario("thesis")
 
 
-def test_shipped_thesis_file_is_the_builtin():
+def test_default_scenario_is_the_reward_studys_winner_and_the_field_defaults():
+    s = default_scenario()
+    assert s == load_scenario(None) == load_scenario("default") == load_scenario(SCENARIOS / "default.yaml")
+    assert s.name == "default"
+    r = s.reward
+    assert (r.kind, r.penalty, r.terminate, tuple(r.extreme_mgdl)) == ("gaussian-safe", None, "extreme", (40, 400))
+    assert s.control.observe.extras == ["iob", "time_of_day"]
+    # Everything else is the study's scenario.
+    thesis = load_scenario("thesis").model_dump()
+    mine = s.model_dump()
+    for d in (thesis, mine):
+        d.pop("name"), d.pop("reward"), d["control"].pop("observe")
+    assert mine == thesis
+    # The model defaults are the default scenario, so a minimal file means the default setup.
+    assert Scenario(name="default") == s
+
+
+def test_shipped_thesis_file_is_the_builtin_and_spells_out_every_field():
     shipped = SCENARIOS / "thesis.yaml"
-    assert load_scenario(shipped) == default_scenario()
+    assert load_scenario(shipped) == load_scenario("thesis")
     builtin = Path(str(resources.files("apsim.scenario") / "builtin" / "thesis.yaml"))
     assert read_mapping(shipped) == read_mapping(builtin)
+    # Whatever the field defaults, the file keeps its meaning: every section is written out.
+    data = read_mapping(shipped)
+    for section in ("model", "patient", "meals", "bolus", "sensor", "pump", "control", "reward"):
+        assert section in data, section
+    assert set(data["reward"]) == set(Scenario.model_fields["reward"].annotation.model_fields)
+    assert "observe" in data["control"] and "skip_mode" in data["bolus"] and "metrics_on" in data["sensor"]
+    default = read_mapping(SCENARIOS / "default.yaml")
+    builtin_default = Path(str(resources.files("apsim.scenario") / "builtin" / "default.yaml"))
+    assert default == read_mapping(builtin_default)
 
 
 def test_shipped_five_action_scenario():
     s = load_scenario(SCENARIOS / "thesis-5actions.yaml")
     assert s.control.actions == [0, 0.5, 1, 2, 3]
-    # Only the name and the actions differ from the default.
-    data, default = s.model_dump(), default_scenario().model_dump()
+    # Only the name and the actions differ from the thesis scenario.
+    data, thesis = s.model_dump(), load_scenario("thesis").model_dump()
+    for d in (data, thesis):
+        d.pop("name")
+        d["control"].pop("actions")
+    assert data == thesis
+    five = load_scenario(SCENARIOS / "default-5actions.yaml")
+    data, default = five.model_dump(), default_scenario().model_dump()
     for d in (data, default):
         d.pop("name")
         d["control"].pop("actions")
-    assert data == default
-
-
-def test_toml_loads_the_same_scenario(tmp_path):
-    toml = """
-name = "valid"
-duration_min = 1440
-[patient]
-weight_kg = 80
-params = { S_IT = 4.0e-3 }
-[meals]
-daily = [{ time = "07:30", carbs_g = 50 }]
-time_shifts_min = [0]
-[bolus]
-skip_prob = 0.1
-[control]
-actions = [0, 1]
-"""
-    assert load_scenario(write(tmp_path, toml, "s.toml")) == load_scenario(write(tmp_path, VALID, "s.yaml"))
-
-
-def test_json_schema_shows_the_plausible_ranges():
-    schema = json.loads(json.dumps(Scenario.model_json_schema()))
-    weight = schema["$defs"]["Patient"]["properties"]["weight_kg"]
-    assert (weight["minimum"], weight["maximum"]) == (20, 250)
-    history = schema["$defs"]["Control"]["properties"]["bg_history_min"]
-    assert (history["minimum"], history["maximum"]) == (1, 1440)
+    assert data == default and five.control.actions == [0, 0.5, 1, 2, 3]
 
 
 def test_with_skip_prob_validates():
     s = default_scenario().with_skip_prob(0.1)
     assert s.bolus.skip_prob == 0.1 and s.meals == default_scenario().meals
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError, match="--skip-bolus"):
         default_scenario().with_skip_prob(1.5)
 
 

@@ -225,6 +225,41 @@ def test_integrator_matches_solve_ivp_reference_over_36h(weight_kg):
     assert err.max() < 0.1
 
 
+def reference_bg_of(y0: np.ndarray, carbs: np.ndarray, insulin: np.ndarray, p: PatientParameters,
+                    variant: str) -> np.ndarray:
+    """As :func:`reference_bg`, on :func:`apsim.sim.derivatives` of model ``variant`` (one patient)."""
+    y = np.array(y0, dtype=float)
+    out = np.empty(carbs.size)
+    for minute, (d, u) in enumerate(zip(carbs, insulin)):
+        def rhs(t, x, d=d, u=u):
+            return derivatives(x[:, None], np.array([d]), np.array([u]), p, variant=variant)[:, 0]
+
+        sol = solve_ivp(rhs, (0.0, 1.0), y, method="RK45", rtol=1e-8, atol=1e-8)
+        assert sol.success
+        y = sol.y[:, -1]
+        out[minute] = y[8] / p.V_G[0] * MGDL_PER_MMOLL
+    return out
+
+
+def test_integrator_matches_solve_ivp_reference_over_36h_cambridge():
+    """The cambridge variant (SPEC §1) meets the same accuracy contract. The 12:00 bolus is
+    skipped, so glucose passes the 14 mmol/L (252 mg/dL) renal threshold."""
+    p = PatientParameters.from_weights(70.0)
+    sim = Simulator(p, variant="cambridge")
+    carbs, insulin = default_day_inputs(sim.b_star[0])
+    insulin[12 * 60] = sim.b_star[0]
+    bg = sim.advance(carbs[None], insulin[None])[0]
+    y0, _ = steady_state(p, variant="cambridge")
+    ref = reference_bg_of(y0[:, 0], carbs, insulin, p, "cambridge")
+    err = np.abs(bg - ref)
+    print(f"cambridge, 70 kg: max |production - reference| = {err.max():.2e} mg/dL")
+    assert ref.max() > 14.0 * MGDL_PER_MMOLL + 50.0
+    assert err.max() < 0.1
+    # The variant matters: the published equations give another day.
+    hovorka = Simulator(p).advance(carbs[None], insulin[None])[0]
+    assert np.max(np.abs(hovorka - ref)) > 1.0
+
+
 # --- batching --------------------------------------------------------------------------------
 
 

@@ -116,7 +116,8 @@ def test_time_limit_truncation_bootstraps_from_the_final_observation(n_step):
 
 
 # ---------------------------------------------------------------- loop mechanics
-TINY = {"batch_size": 16, "buffer_size": 300, "learning_starts": 32, "target_update_interval": 20, "eps_decay": 100}
+TINY = {"batch_size": 16, "buffer_size": 300, "learning_starts": 32, "target_update_interval": 20, "eps_decay": 100,
+        "v_min": -600.0, "v_max": 100.0}  # C51 support: explicit, no scenario here
 
 
 def make_run(name, seed=0, n_envs=3, total_steps=240, **overrides):

@@ -21,6 +21,10 @@ Sources:
   f(g) = 1.509 (ln(g)^1.084 - 5.381) and the risk r = 10 f^2, giving LBGI and HBGI.
 - Bergenstal R. M. et al. (2018), "Glucose management indicator (GMI)", Diabetes Care
   41(11):2275-2280 -- GMI (%) = 3.31 + 0.02392 * mean glucose (mg/dL).
+- Danne T. et al. (2017), "International consensus on use of continuous glucose
+  monitoring", Diabetes Care 40(12):1631-1640, and Battelino 2019 -- hypoglycaemia
+  events: >= 15 consecutive minutes below 70 (level 1) or 54 mg/dL (level 2), ended by
+  >= 15 consecutive minutes at or above the threshold (see :func:`hypo_events`).
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "CONSENSUS_COLUMNS",
+    "EVENT_COLUMNS",
     "EPISODE_COLUMNS",
     "SUMMARY_COLUMNS",
     "MEAN_TRACE_COLUMNS",
@@ -36,6 +42,7 @@ __all__ = [
     "time_below",
     "time_above",
     "risk_index",
+    "hypo_events",
     "episode_metrics",
     "mean_trace_metrics",
     "first_n_metrics",
@@ -52,8 +59,9 @@ TIGHT_HIGH = 140.0
 SEVERE_LOW = 54.0
 VERY_HIGH = 250.0
 CLINICAL_MIN_EPISODES = 14
+EVENT_MIN_MINUTES = 15
 
-EPISODE_COLUMNS: tuple[str, ...] = (
+CONSENSUS_COLUMNS: tuple[str, ...] = (
     "tir",
     "titr",
     "tbr70",
@@ -70,7 +78,15 @@ EPISODE_COLUMNS: tuple[str, ...] = (
     "sigma_a",
     "tdi_U_day",
 )
-"""Per-episode metric names, in the order of ``episodes.csv`` and ``summary.csv``."""
+"""Per-episode metrics summarised by their mean and SD across episodes, in the order of
+``episodes.csv`` and ``summary.csv`` (``<name>_mean``, ``<name>_sd``)."""
+
+EVENT_COLUMNS: tuple[str, ...] = ("hypo70_events", "hypo54_events")
+"""Per-episode hypoglycaemia event counts (int, see :func:`hypo_events`): level 1 (< 70
+mg/dL) and level 2 (< 54 mg/dL). ``summary.csv`` holds their sums over episodes."""
+
+EPISODE_COLUMNS: tuple[str, ...] = CONSENSUS_COLUMNS + EVENT_COLUMNS
+"""Keys of :func:`episode_metrics`, in order (the metric columns of ``episodes.csv``)."""
 
 MEAN_TRACE_COLUMNS: tuple[str, ...] = (
     "tir_mean_trace",
@@ -84,8 +100,9 @@ FIRST_N_COLUMNS: tuple[str, ...] = ("tir_14", "tar_14", "tbr_14")
 SUMMARY_COLUMNS: tuple[str, ...] = (
     MEAN_TRACE_COLUMNS
     + FIRST_N_COLUMNS
-    + tuple(f"{name}_{stat}" for name in EPISODE_COLUMNS for stat in ("mean", "sd"))
+    + tuple(f"{name}_{stat}" for name in CONSENSUS_COLUMNS for stat in ("mean", "sd"))
     + ("severe_hypo_episodes",)
+    + EVENT_COLUMNS
 )
 """Keys of :func:`summary`, in order (the metric columns of ``summary.csv``)."""
 
@@ -177,6 +194,74 @@ def risk_index(bg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lbgi, hbgi
 
 
+def hypo_events(
+    bg: np.ndarray, threshold_mgdl: float, min_minutes: int = EVENT_MIN_MINUTES
+) -> np.ndarray:
+    """Number of consensus hypoglycaemia events below ``threshold_mgdl`` in each episode.
+
+    The rule (Danne et al. 2017, Diabetes Care 40(12):1631-1640, restated by Battelino et
+    al. 2019): an event *begins* with at least ``min_minutes`` consecutive readings below
+    the threshold (g < threshold, strict) and *ends* with at least ``min_minutes``
+    consecutive readings at or above it (g >= threshold). Use 70 mg/dL for level-1 events
+    and 54 mg/dL for level-2 events; the default ``min_minutes`` is the consensus 15.
+
+    Applied as a state machine over the runs of below / at-or-above readings:
+
+    - outside an event, a below run of >= ``min_minutes`` starts an event (counted once);
+      shorter below runs start nothing, and below time is *not* added across runs (10 min
+      below, 5 above, 10 below is no event: there are never 15 consecutive minutes below);
+    - inside an event, only an at-or-above run of >= ``min_minutes`` ends it; shorter
+      recoveries do not, so lows separated by a recovery of < ``min_minutes`` are one
+      event, and a recovery of exactly ``min_minutes`` splits them into two;
+    - a new event can only start after the previous one ended.
+
+    Edge rules: the episode is read from its first sample, with nothing assumed before
+    it (episodes start at 108 mg/dL, so a low in progress at minute 0 does not arise). A
+    low still going on at the end of the episode counts if it has already lasted
+    ``min_minutes``; a shorter one at the end does not (it is not yet an event). An
+    event counts where it begins; whether it has ended by the end of the episode does
+    not matter. Runs never continue from one episode into the next.
+
+    Levels are counted independently. A level-1 count includes lows that go on below 54,
+    and every level-2 event lies within a level-1 event, but one level-1 event may hold
+    several level-2 events (a 15-minute spell between 54 and 70 ends a level-2 event, not
+    the level-1 one), so ``hypo54 <= hypo70`` does not hold in general.
+
+    ``bg`` in mg/dL, one sample per minute, shape ``(n_episodes, n_minutes)`` (so
+    ``min_minutes`` counts samples). Returns int64 counts of shape ``(n_episodes,)``.
+    Vectorised over episodes and minutes (run-length encoding, no Python loop).
+    """
+    g = _as_glucose(bg)
+    threshold = float(threshold_mgdl)
+    if not np.isfinite(threshold) or threshold <= 0:
+        raise ValueError(f"threshold_mgdl must be finite and > 0, got {threshold_mgdl!r}")
+    if isinstance(min_minutes, bool) or int(min_minutes) != min_minutes or min_minutes < 1:
+        raise ValueError(f"min_minutes must be an integer >= 1, got {min_minutes!r}")
+    n_episodes, n_minutes = g.shape
+
+    below = g < threshold
+    # Run-length encoding of the flattened array; minute 0 of every episode starts a run,
+    # so no run crosses from one episode into the next.
+    run_start = np.ones(below.shape, dtype=bool)
+    run_start[:, 1:] = below[:, 1:] != below[:, :-1]
+    starts = np.flatnonzero(run_start)
+    lengths = np.diff(np.append(starts, below.size))
+    episode = starts // n_minutes
+    is_below = below.reshape(-1)[starts]
+
+    # Only long runs (>= min_minutes) change the state: a long below run starts an event
+    # unless one is already going on, a long at-or-above run ends it. Between two
+    # successive long runs of an episode lie only short runs, so a long below run is
+    # inside the event of the previous long run exactly when that run was below too.
+    long = lengths >= min_minutes
+    long_episode = episode[long]
+    long_below = is_below[long]
+    continues = np.zeros(long_below.shape, dtype=bool)
+    continues[1:] = long_below[:-1] & (long_episode[1:] == long_episode[:-1])
+    begins = long_below & ~continues
+    return np.bincount(long_episode[begins], minlength=n_episodes).astype(np.int64)
+
+
 def _tir_tar_tbr(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """TIR (70-180 inclusive), TAR (> 180) and TBR (< 70), in %, along the last axis."""
     return (
@@ -215,7 +300,9 @@ def episode_metrics(
     - ``basal_mean`` (mU/min): mean basal rate;
     - ``sigma_a`` (mU/min): SD of the basal rate within the episode, ddof 0;
     - ``tdi_U_day`` (U/day): total daily insulin,
-      (sum(basal) * 1 min + sum(bolus)) / 1000 * 1440 / n_minutes.
+      (sum(basal) * 1 min + sum(bolus)) / 1000 * 1440 / n_minutes;
+    - ``hypo70_events``, ``hypo54_events`` (int64): consensus hypoglycaemia events
+      below 70 (level 1) and 54 mg/dL (level 2), see :func:`hypo_events`.
 
     Raises ValueError if the arrays are not 2-D of equal shape, if glucose is not
     finite and > 0, or if insulin is negative or not finite.
@@ -247,6 +334,8 @@ def episode_metrics(
         "basal_mean": np.mean(b, axis=1),
         "sigma_a": np.std(b, axis=1, ddof=0),
         "tdi_U_day": tdi,
+        "hypo70_events": hypo_events(g, RANGE_LOW),
+        "hypo54_events": hypo_events(g, SEVERE_LOW),
     }
 
 
@@ -297,10 +386,11 @@ def summary(bg: np.ndarray, basal: np.ndarray, bolus: np.ndarray) -> dict[str, f
 
     Inputs as for :func:`episode_metrics`. The row holds the mean-trace metrics
     (:func:`mean_trace_metrics`), the 14-episode metrics (:func:`first_n_metrics`), then for
-    each per-episode metric of :data:`EPISODE_COLUMNS` its mean (``<name>_mean``) and SD
+    each per-episode metric of :data:`CONSENSUS_COLUMNS` its mean (``<name>_mean``) and SD
     (``<name>_sd``) across episodes. The SD across episodes uses ddof 1; with a single
-    episode it is reported as 0.0. Last comes ``severe_hypo_episodes`` (int): the number of
-    episodes with any reading g < 54 mg/dL.
+    episode it is reported as 0.0. Last come three counts (int): ``severe_hypo_episodes``,
+    the number of episodes with any reading g < 54 mg/dL, then ``hypo70_events`` and
+    ``hypo54_events``, the hypoglycaemia events (:func:`hypo_events`) summed over episodes.
     """
     per_episode = episode_metrics(bg, basal, bolus)
     g = np.asarray(bg, dtype=float)
@@ -308,9 +398,11 @@ def summary(bg: np.ndarray, basal: np.ndarray, bolus: np.ndarray) -> dict[str, f
     row: dict[str, float | int] = {}
     row.update(mean_trace_metrics(g))
     row.update(first_n_metrics(g))
-    for name in EPISODE_COLUMNS:
+    for name in CONSENSUS_COLUMNS:
         values = per_episode[name]
         row[f"{name}_mean"] = float(np.mean(values))
         row[f"{name}_sd"] = _sd_across(values)
     row["severe_hypo_episodes"] = int(np.count_nonzero(np.any(g < SEVERE_LOW, axis=1)))
+    for name in EVENT_COLUMNS:
+        row[name] = int(np.sum(per_episode[name]))
     return row

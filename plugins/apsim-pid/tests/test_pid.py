@@ -22,7 +22,7 @@ MAX_BASAL = SCENARIO.pump.max_basal_mU_min
 
 def patients(n: int = 1, scenario: Scenario = SCENARIO) -> Patients:
     params = PatientParameters.from_weights(np.linspace(60.0, 80.0, n))
-    return Patients(b_star=optimal_basal(params), params=params, scenario=scenario)
+    return Patients(b_star=optimal_basal(params, variant=scenario.model.variant), params=params, scenario=scenario)
 
 
 def observations(latest_mgdl, before_mgdl=None, n_rates: int = SCENARIO.control.action_history) -> np.ndarray:

@@ -1,22 +1,29 @@
 """The DQN family as apsim algorithms: the policy adapter and the preset registration.
 
 The agent picks an action index; the adapter turns it into a multiple of each patient's b*
-(SPEC §4). The network sees normalised inputs: CGM as (g − 108)/50 and basal rates as
-multiples of the training patient's b*, so that inputs are O(1) whatever the units; the
+(SPEC §4). The network's input size is the scenario's observation size
+(:func:`apsim.envs.observation.observation_size`: 34 without extras), and it sees normalised
+inputs, so that they are O(1) whatever the units: CGM as (g − 108)/50, basal rates as
+multiples of the training patient's b*, insulin on board and the last bolus per 2 U, the
+minutes since that bolus per 300 min, and sin/cos of the clock as they are. The
 normalisation is stored with the weights.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from apsim.agents.config import DQNFamilyConfig
+from apsim.agents.distributional import resolve_support
 from apsim.agents.dqn import DQNAgent, agent_generators, network_state, q_values
 from apsim.agents.networks import QNetwork
 from apsim.agents.presets import PRESETS
 from apsim.artifacts.checkpoint import load_checkpoint, save_checkpoint
+from apsim.envs.observation import observation_size
+from apsim.envs.rewards import builtin_rewards
 from apsim.episode.seeding import training_agent_seed, training_env_seed
 from apsim.errors import InputError
 from apsim.policy import GroupTrainingSession, Patients, TrainingSession
@@ -26,16 +33,28 @@ from apsim.sim import PatientParameters, optimal_basal
 
 #: Input normalisation of the glucose readings [mg/dL]: (g − shift)/scale.
 BG_SHIFT_MGDL, BG_SCALE_MGDL = 108.0, 50.0
+#: Scales of the observation extras: insulin [U], minutes since the last bolus [min], clock.
+INSULIN_SCALE_U, BOLUS_AGE_SCALE_MIN = 2.0, 300.0
+_EXTRA_SCALES = {"iob": [INSULIN_SCALE_U], "bolus": [INSULIN_SCALE_U, BOLUS_AGE_SCALE_MIN], "time_of_day": [1.0, 1.0]}
 
 
 def observation_normalisation(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """(shift, scale) of the observation for the scenario's patient."""
+    """(shift, scale) of the observation for the scenario's patient (b* of the scenario's model variant)."""
     c = scenario.control
     params = PatientParameters.from_weights(scenario.patient.weight_kg, scenario.patient.params)
-    b_star = float(optimal_basal(params)[0])
-    shift = np.concatenate([np.full(c.bg_history_min, BG_SHIFT_MGDL), np.zeros(c.action_history)])
-    scale = np.concatenate([np.full(c.bg_history_min, BG_SCALE_MGDL), np.full(c.action_history, b_star)])
+    b_star = float(optimal_basal(params, variant=scenario.model.variant)[0])
+    extra_scales = [v for extra in c.observe.extras for v in _EXTRA_SCALES[extra]]
+    shift = np.concatenate([np.full(c.bg_history_min, BG_SHIFT_MGDL), np.zeros(c.action_history),
+                            np.zeros(len(extra_scales))])
+    scale = np.concatenate([np.full(c.bg_history_min, BG_SCALE_MGDL), np.full(c.action_history, b_star),
+                            np.asarray(extra_scales, dtype=np.float64)])
     return shift.astype(np.float32), scale.astype(np.float32)
+
+
+def _describe_observation(scenario: Scenario) -> str:
+    c = scenario.control
+    extras = f" + extras {', '.join(c.observe.extras)}" if c.observe.extras else ""
+    return f"bg_history_min {c.bg_history_min} + action_history {c.action_history}{extras}"
 
 
 class DQNPolicy:
@@ -52,29 +71,45 @@ class DQNPolicy:
         self.scenario = scenario
         self.seed = seed
         self.multipliers = np.asarray(scenario.control.actions, dtype=np.float64)
-        c = scenario.control
-        self.obs_dim = c.bg_history_min + c.action_history
+        self.obs_dim = observation_size(scenario)
         self.obs_shift, self.obs_scale = observation_normalisation(scenario)
         check_memory(4 * config.parameter_count(self.obs_dim, len(self.multipliers)),
                      f"a network of hidden_size {config.hidden_size} and {config.hidden_layers} layers")
-        _, generator = agent_generators(training_agent_seed(seed))
+        # C51's support from the reward's bounds (a plugin reward's bounds come with the
+        # training session's registry; the built-ins are known here already).
+        rewards = builtin_rewards()
+        bounds = rewards.bounds(scenario.reward.kind) if scenario.reward.kind in rewards else (0.0, 1.0)
+        self.network_config = resolve_support(config, scenario.reward, bounds)
+        self._build_network()
+        self._b_star = np.zeros(0)
+
+    def _build_network(self) -> None:
+        _, generator = agent_generators(training_agent_seed(self.seed))
         self.network = QNetwork(
             self.obs_dim,
             len(self.multipliers),
-            config,
+            self.network_config,
             generator=generator,
             obs_shift=self.obs_shift,
             obs_scale=self.obs_scale,
         )
-        self._b_star = np.zeros(0)
+
+    def _use_session_rewards(self, rewards: Any) -> None:
+        """Derive C51's support from the registry the run uses (it may hold a plugin reward)."""
+        if rewards is None or not self.config.distributional:
+            return
+        config = resolve_support(self.config, self.scenario.reward, rewards.bounds(self.scenario.reward.kind))
+        if config != self.network_config:
+            self.network_config = config
+            self._build_network()
 
     def reset(self, patients: Patients) -> None:
-        c = patients.scenario.control
-        if c.bg_history_min + c.action_history != self.obs_dim:
+        size = observation_size(patients.scenario)
+        if size != self.obs_dim:
             raise InputError(
                 f"the agent was trained on observations of {self.obs_dim} values but the scenario gives "
-                f"{c.bg_history_min + c.action_history} (bg_history_min {c.bg_history_min} + action_history "
-                f"{c.action_history}); evaluate it on a scenario with its training observation"
+                f"{size} ({_describe_observation(patients.scenario)}); evaluate it on a scenario with its "
+                "training observation"
             )
         if len(patients.scenario.control.actions) != len(self.multipliers):
             raise InputError(
@@ -100,7 +135,7 @@ class DQNPolicy:
         return DQNAgent(
             obs_dim=self.obs_dim,
             n_actions=len(self.multipliers),
-            config=self.config,
+            config=self.network_config,
             seed=training_agent_seed(self.seed),
             total_steps=total_steps,
             obs_shift=self.obs_shift,
@@ -125,12 +160,14 @@ class DQNPolicy:
         from apsim.agents.group import GroupLearner
 
         first, sessions = policies[0], group.members
-        if any(p.config != first.config or p.obs_dim != first.obs_dim for p in policies):
+        for policy, session in zip(policies, sessions, strict=True):
+            policy._use_session_rewards(session.rewards)
+        if any(p.network_config != first.network_config or p.obs_dim != first.obs_dim for p in policies):
             raise ValueError("the members of a group share one preset config and observation")
         total = sessions[0].total_steps
         check_memory(len(policies) * first.config.learner_memory(first.obs_dim, len(first.multipliers)),
                      f"{len(policies)} learner(s) with buffer_size {first.config.buffer_size}")
-        learner = GroupLearner(first.obs_dim, len(first.multipliers), first.config,
+        learner = GroupLearner(first.obs_dim, len(first.multipliers), first.network_config,
                                [training_agent_seed(p.seed) for p in policies], total,
                                obs_shift=first.obs_shift, obs_scale=first.obs_scale)
         states = [s.resume_state for s in sessions]
@@ -171,4 +208,27 @@ def _train_members(learner, sessions: list[TrainingSession], group: GroupTrainin
         on_checkpoint=group.save_checkpoints if group.checkpoint_every is not None else None,
         resume_states=None if states[0] is None else states,
         progress=lambda k, steps, episodes, recent: sessions[k].progress(steps, episodes, recent),
+        eval_every=sessions[0].eval_every,
+        on_evaluate=lambda steps: _evaluate_members(learner, sessions, steps),
     )
+
+
+def _evaluate_members(learner, sessions: list[TrainingSession], steps: int) -> None:
+    """Hand each member's greedy policy (mean weights) to its session's evaluation curve."""
+    for k, session in enumerate(sessions):
+        session.record_evaluation(steps, _MemberPolicy(learner, k, session.scenario))
+
+
+class _MemberPolicy:
+    """Member k of a group learner as a greedy :class:`~apsim.policy.Policy` (mean weights)."""
+
+    def __init__(self, learner, k: int, scenario: Scenario):
+        self.learner, self.k = learner, k
+        self.multipliers = np.asarray(scenario.control.actions, dtype=np.float64)
+        self._b_star = np.zeros(0)
+
+    def reset(self, patients: Patients) -> None:
+        self._b_star = np.asarray(patients.b_star, dtype=np.float64)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        return self.multipliers[self.learner.member_greedy_actions(self.k, observations)] * self._b_star

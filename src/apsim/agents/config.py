@@ -42,15 +42,13 @@ class DQNFamilyConfig(BaseModel):
     the shared layer). ``shared_layers`` is ignored without ``dueling`` and
     ``plain_layers`` without ``noisy``, so that switches stay independent.
 
-    C51 support (``atoms``, ``v_min``, ``v_max``): the returns of the glucose task are
-    bounded by 1/(1 − γ) in principle, and in practice by the episode: with γ = 0.99,
-    72 steps and rewards ≤ 1, an in-range return is at most Σ_{k<72} 0.99^k ≈ 51. A
-    failure gives −1000 and ends the episode. Target distributions are clamped to
-    [v_min, v_max] (Bellemare et al. 2017, Alg. 1), so the support need not reach −1000:
-    with [−100, 60] and 51 atoms the atoms are (60 + 100)/50 = 3.2 return units apart,
-    fine enough to resolve in-range returns, while every return that contains the penalty
-    lands on (or next to) v_min, far below any in-range return, and so is still ranked
-    as the worst outcome by the greedy policy.
+    C51 support (``atoms``, ``v_min``, ``v_max``): ``None`` (the default) derives each end
+    from the scenario's reward (:func:`apsim.agents.distributional.support_bounds`): with
+    one step's reward in [r_min, r_max], V_max = r_max/(1 − γ) and V_min = r_min/(1 − γ)
+    (a time-limit truncation bootstraps, so targets approach these), plus the penalty when
+    a penalised step terminates; an explicit value wins. A reward without declared bounds
+    needs both. Round 1's fixed [−100, 60] clamped the −1000 penalty to −100, so C51 and
+    Rainbow optimised another reward than the other presets.
 
     ``grad_clip_norm``: the −1000 penalty makes TD errors three orders of magnitude
     larger than those of in-range steps. With the MSE loss a single such minibatch would
@@ -83,8 +81,8 @@ class DQNFamilyConfig(BaseModel):
 
     # C51 support
     atoms: int = Field(51, ge=2)
-    v_min: float = -100.0
-    v_max: float = 60.0
+    v_min: float | None = None
+    v_max: float | None = None
 
     # optimisation
     lr: float = Field(1e-3, gt=0)
@@ -106,14 +104,14 @@ class DQNFamilyConfig(BaseModel):
     per_alpha: float = Field(0.6, ge=0)
     per_beta_start: float = Field(0.4, ge=0, le=1)
     per_beta_end: float = Field(1.0, ge=0, le=1)
-    per_eps: float = Field(1e-6, gt=0)
+    per_eps: float = Field(1e-3, gt=0)
 
     # NoisyNet
     noisy_sigma0: float = Field(0.5, ge=0)
 
     @model_validator(mode="after")
     def _check_consistency(self) -> DQNFamilyConfig:
-        if not self.v_min < self.v_max:
+        if self.v_min is not None and self.v_max is not None and not self.v_min < self.v_max:
             raise ValueError(f"v_min ({self.v_min}) must be below v_max ({self.v_max})")
         if self.shared_layers > self.hidden_layers:
             raise ValueError(

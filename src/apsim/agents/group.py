@@ -196,6 +196,17 @@ class GroupLearner:
             weights = self._online_weights() if noise else self.online.effective_weights(noise=False)
             return self.online.q_values(self.online.pad_obs(obs), weights).numpy()
 
+    def member_greedy_actions(self, k: int, obs: np.ndarray) -> np.ndarray:
+        """Member k's greedy actions (N,) int64 for observations (N, obs_dim), mean weights.
+
+        The other members' rows are zeros; each member's arithmetic is its own, so the
+        result is the same whatever the group. Touches no random stream or cache.
+        """
+        obs = np.asarray(obs, np.float32)
+        stacked = np.zeros((self.members, obs.shape[0], self.obs_dim), np.float32)
+        stacked[k] = obs
+        return self.greedy_q(stacked)[k].argmax(axis=1)
+
     def act(self, obs: np.ndarray, explore: bool = True) -> np.ndarray:
         """Actions (K, N) int64 for observations (K, N, obs_dim), member k acting on row k
         exactly as ``DQNAgent.act`` does (ε-greedy from its own generator, or greedy under
@@ -489,6 +500,8 @@ def train_group(
     resume_states: Sequence[dict[str, Any]] | None = None,
     progress: GroupProgressFn | None = None,
     progress_every: int | None = None,
+    eval_every: int | None = None,
+    on_evaluate: Callable[[int], None] | None = None,
 ) -> list[TrainResult]:
     """Train the K members of ``learner``, member k on ``envs[k]``, in lockstep.
 
@@ -512,6 +525,9 @@ def train_group(
             from the checkpoint's.
         progress: ``progress(k, steps_done, episodes_done, recent_return)`` for each member,
             every ``progress_every`` env steps (default 1 % of the budget) and at the end.
+        eval_every, on_evaluate: ``on_evaluate(steps)`` every ``eval_every`` env steps (after
+            that step's updates, before its checkpoint), to evaluate the members greedily; it
+            must leave the learner's state and random streams alone.
 
     Returns:
         One :class:`~apsim.agents.loop.TrainResult` per member (``seconds``: the group's).
@@ -575,6 +591,8 @@ def train_group(
             detail = " ".join(str(err).split())[:120]
             raise InputError(f"checkpoint: not a state this agent saved ({type(err).__name__}: {detail})") from None
 
+    if eval_every is not None and (eval_every < 1 or on_evaluate is None):
+        raise ValueError("eval_every must be >= 1 and needs an on_evaluate callback")
     every = progress_every or max(total_steps // 100, 1)
     next_progress = (steps // every + 1) * every
     next_checkpoint = None if checkpoint_every is None else (steps // checkpoint_every + 1) * checkpoint_every
@@ -612,6 +630,9 @@ def train_group(
             for k in np.flatnonzero(ready):
                 updates[k] += cfg.updates_per_step
         obs = next_obs
+
+        if eval_every is not None and steps % eval_every == 0:
+            on_evaluate(steps)  # type: ignore[misc]
 
         if next_checkpoint is not None and steps >= next_checkpoint:
             on_checkpoint(  # type: ignore[misc]

@@ -115,6 +115,9 @@ class QNetwork(nn.Module):
         self.register_buffer("obs_shift", torch.tensor(shift))
         self.register_buffer("obs_scale", torch.tensor(scale))
         if self.distributional:
+            if config.v_min is None or config.v_max is None:
+                raise ValueError("C51 support v_min/v_max unresolved; derive it with "
+                                 "apsim.agents.distributional.resolve_support(config, scenario.reward, bounds)")
             self.register_buffer("support", make_support(config.v_min, config.v_max, config.atoms))
 
         width, depth = config.hidden_size, config.hidden_layers

@@ -1,12 +1,15 @@
 """Proportional prioritized experience replay (Schaul, Quan, Antonoglou & Silver 2016).
 
     P(i) = p_i^α / Σ_k p_k^α,  p_i = |δ_i| + ε                      (eq. 1, proportional)
-    w_i = (N·P(i))^−β / max_j w_j,  max_j w_j = (N·P_min)^−β          (§3.4)
+    w_i = (N·P(i))^−β / max_{j in batch} w_j                        (§3.4)
 
 Sampling is stratified (App. B.2.1): the range [0, Σ p^α) is split into B equal segments
 and one value is drawn uniformly in each. New transitions get the largest priority seen so
 far (Alg. 1, line 6), so every transition is replayed at least once with high probability.
-The tree stores p^α; its min-tree gives P_min for the weight normalisation.
+The tree stores p^α. The weights are normalised by the batch's largest weight, as Dopamine
+and CleanRL do, not by the global minimum priority of Schaul et al.: with a small ε the
+rarest transition's weight is huge, and dividing by it collapsed the weights to 1e-3-1e-5, so
+PER's gradients were a thousandth of the other presets'. The batch maximum is always 1.
 """
 
 from __future__ import annotations
@@ -57,8 +60,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         probs = self.tree[indices] / total
         n = self.size
         weights = (n * probs) ** -beta
-        max_weight = (n * self.tree.min / total) ** -beta  # the rarest transition's weight
-        return indices, self.get(indices), (weights / max_weight).astype(np.float32)
+        return indices, self.get(indices), (weights / weights.max()).astype(np.float32)
 
     def update_priorities(self, indices: np.ndarray, errors: np.ndarray) -> None:
         """Set p_i = |error_i| + ε for the sampled ``indices`` (|δ| or the C51 loss)."""

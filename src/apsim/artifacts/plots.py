@@ -15,6 +15,10 @@ the target range (70 <= g <= 180 is "in range").
 
 Spreads across episodes or seeds are standard deviations with ddof 1, as everywhere else
 in apsim (SPEC section 6); with a single episode or seed no band is drawn.
+
+Report figures that compare several scenarios (the arms of an experiment) either give each
+scenario its own column of panels (:func:`draw_eval_curves`) or carry the scenario in the
+panel title or legend label that the caller passes.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from apsim.artifacts.io import atomic_write
 
 __all__ = [
     "draw_agp",
+    "draw_eval_curves",
     "draw_learning_curve",
     "draw_learning_curves",
     "draw_mean_bg",
@@ -42,6 +47,7 @@ __all__ = [
     "draw_test_episode",
     "moving_average",
     "plot_agp",
+    "plot_eval_curves",
     "plot_learning_curve",
     "plot_learning_curves",
     "plot_mean_bg",
@@ -151,14 +157,17 @@ def _draw_mean_band(ax, hours: np.ndarray, bg: np.ndarray, *, label: bool) -> No
             label=f"mean BG ({bg.shape[0]} episodes)" if label else None)
 
 
-def _grid_shape(n: int) -> tuple[int, int]:
-    ncols = math.ceil(math.sqrt(n))
+def _grid_shape(n: int, ncols: int | None = None) -> tuple[int, int]:
+    if ncols is None:
+        ncols = math.ceil(math.sqrt(n))
+    ncols = max(1, min(operator.index(ncols), n))
     return math.ceil(n / ncols), ncols
 
 
-def _panel_grid(n: int, title: str):
-    """A figure with a shared-axes grid of ``n`` subplots; unused cells are hidden."""
-    nrows, ncols = _grid_shape(n)
+def _panel_grid(n: int, title: str, ncols: int | None = None):
+    """A figure with a shared-axes grid of ``n`` subplots (``ncols`` columns, default about
+    √n); unused cells are hidden."""
+    nrows, ncols = _grid_shape(n, ncols)
     figure = _new_figure(min(3.4 * ncols + 0.6, 14.0), min(2.5 * nrows + 0.8, 12.0))
     axes = figure.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
     for ax in axes.flat[n:]:
@@ -392,14 +401,15 @@ def draw_learning_curves(
     return figure
 
 
-def draw_mean_bg_grid(panels: Mapping[str, ArrayLike], title: str) -> Figure:
+def draw_mean_bg_grid(panels: Mapping[str, ArrayLike], title: str, *, ncols: int | None = None) -> Figure:
     """Small multiples of mean glucose per minute, one panel per label.
 
     ``panels`` maps a label (the subplot title, e.g. an algorithm) to an array of shape
     (n_episodes, n_minutes) of plasma glucose in mg/dL, column j being minute j. Each
     panel shows the mean across episodes with a ±1 SD band (ddof 1, omitted for one
     episode) and dashed 70 and 180 mg/dL lines; all panels share their axes, time in h.
-    With no panel the figure says "no data".
+    Panels fill a grid of ``ncols`` columns row by row (default about √n; a report of
+    several scenarios gives one row per scenario). With no panel the figure says "no data".
     """
     data = {str(label): _episodes(f"panel {label!r}", bg) for label, bg in panels.items()}
     if not data:
@@ -411,7 +421,7 @@ def draw_mean_bg_grid(panels: Mapping[str, ArrayLike], title: str) -> Figure:
         _no_data(ax)
         return figure
 
-    figure, axes = _panel_grid(len(data), title)
+    figure, axes = _panel_grid(len(data), title, ncols)
     for k, (ax, (label, bg)) in enumerate(zip(axes.flat, data.items())):
         hours = np.arange(bg.shape[1]) / 60.0
         _glucose_guides(ax, band=False, label=k == 0)
@@ -455,6 +465,7 @@ def draw_agp(
     minutes_per_day: int = 1440,
     *,
     bin_minutes: int = 15,
+    ncols: int | None = None,
 ) -> Figure:
     """Ambulatory glucose profile (AGP) per label, over the time of day.
 
@@ -466,7 +477,8 @@ def draw_agp(
     bin the 5th, 25th, 50th, 75th and 95th percentiles are drawn at the bin centre: a light
     5-95 % band, a darker 25-75 % band and the median line. Dashed lines mark 70 and
     180 mg/dL; the x axis is the time of day in h (0-24 for 1440 min/day); panels share
-    their axes. With no panel the figure says "no data".
+    their axes, in a grid of ``ncols`` columns (as :func:`draw_mean_bg_grid`). With no
+    panel the figure says "no data".
     """
     mpd = operator.index(minutes_per_day)
     width = operator.index(bin_minutes)
@@ -485,7 +497,7 @@ def draw_agp(
         _no_data(ax)
         return figure
 
-    figure, axes = _panel_grid(len(data), title)
+    figure, axes = _panel_grid(len(data), title, ncols)
     for k, (ax, (label, bg)) in enumerate(zip(axes.flat, data.items())):
         centres, (p5, p25, p50, p75, p95) = _agp_percentiles(bg, mpd, width)
         hours = centres / 60.0
@@ -503,6 +515,91 @@ def draw_agp(
         first_ax.set_xticks(np.arange(0, 25, 6))
     _label_grid(axes, len(data), "time of day (h)", _GLUCOSE_LABEL)
     first_ax.legend(loc="upper right", fontsize=7, ncols=2)
+    return figure
+
+
+def _eval_means(name: str, run: Sequence[ArrayLike]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(steps, mean TIR, mean TBR) per evaluation step of one seed's eval-curve rows."""
+    if len(run) != 3:
+        raise ValueError(f"{name} must be (steps, tir, tbr70), got {len(run)} arrays")
+    step_v = _vector(f"{name} steps", run[0])
+    tir_v = _vector(f"{name} tir", run[1], step_v.size)
+    tbr_v = _vector(f"{name} tbr70", run[2], step_v.size)
+    steps, inverse = np.unique(step_v, return_inverse=True)
+    counts = np.bincount(inverse, minlength=steps.size)
+    return (steps, np.bincount(inverse, tir_v, steps.size) / counts, np.bincount(inverse, tbr_v, steps.size) / counts)
+
+
+def draw_eval_curves(
+    panels: Mapping[str, Mapping[str, Sequence[Sequence[ArrayLike]]]],
+    title: str,
+) -> Figure:
+    """Greedy evaluation during training: TIR (upper row) and TBR < 70 (lower row) against the step.
+
+    ``panels`` maps a column title (a scenario; an empty string for none) to a mapping of
+    algorithm name to one ``(steps, tir, tbr70)`` triple per training seed: the rows of
+    that seed's ``eval_curve.csv``, one per (evaluation step, episode), TIR and TBR in %.
+    Each seed is first averaged over its episodes at each step. The line is the mean across
+    seeds at the steps every seed reached, the band ±1 SD across seeds (ddof 1, omitted for
+    one seed); if the seeds share no step, each seed is drawn as a thin line. One column per
+    scenario, the TIR and TBR rows share their y axes, and an algorithm keeps its colour in
+    every column. Seeds without rows are skipped; with no data the figure says "no data".
+    """
+    prepared: dict[str, dict[str, list]] = {}
+    for column, algos in panels.items():
+        kept = {}
+        for algo, runs in algos.items():
+            seeds = [_eval_means(f"{column} {algo} seed {k}", run) for k, run in enumerate(runs)]
+            seeds = [s for s in seeds if s[0].size]
+            if seeds:
+                kept[str(algo)] = seeds
+        if kept:
+            prepared[str(column)] = kept
+    if not prepared:
+        figure = _new_figure(6.0, 3.5)
+        ax = figure.subplots()
+        ax.set_title(title)
+        ax.set_xlabel("training step")
+        ax.set_ylabel("TIR 70-180 (%)")
+        _no_data(ax)
+        return figure
+
+    names = list(dict.fromkeys(algo for algos in prepared.values() for algo in algos))
+    colour = dict(zip(names, _colours(len(names))))
+    ncols = len(prepared)
+    figure = _new_figure(min(4.6 * ncols + 1.0, 20.0), 5.8)
+    axes = figure.subplots(2, ncols, sharex=True, sharey="row", squeeze=False, height_ratios=(1.6, 1.0))
+    figure.suptitle(title)
+    for j, (column, algos) in enumerate(prepared.items()):
+        ax_tir, ax_tbr = axes[0, j], axes[1, j]
+        if column:
+            ax_tir.set_title(column, fontsize=10)
+        for algo, seeds in algos.items():
+            common = seeds[0][0]
+            for steps, _, _ in seeds[1:]:
+                common = np.intersect1d(common, steps)
+            n_seeds = len(seeds)
+            plural = "seed" if n_seeds == 1 else "seeds"
+            if common.size == 0:
+                for k, (steps, tir, tbr) in enumerate(seeds):
+                    label = f"{algo} (seeds do not overlap)" if k == 0 else None
+                    ax_tir.plot(steps, tir, color=colour[algo], lw=0.8, label=label)
+                    ax_tbr.plot(steps, tbr, color=colour[algo], lw=0.8)
+                continue
+            for ax, row in ((ax_tir, 1), (ax_tbr, 2)):
+                stacked = np.vstack([s[row][np.isin(s[0], common)] for s in seeds])
+                mean = stacked.mean(axis=0)
+                if n_seeds > 1:
+                    sd = stacked.std(axis=0, ddof=1)
+                    ax.fill_between(common, mean - sd, mean + sd, color=colour[algo], alpha=0.2, lw=0)
+                ax.plot(common, mean, color=colour[algo], lw=1.6, marker="o" if common.size <= 12 else None, ms=3,
+                        label=f"{algo} ({n_seeds} {plural})" if row == 1 else None)
+        ax_tir.axhline(100.0, color="0.6", lw=0.6, ls=":")
+        ax_tbr.axhline(0.0, color="0.6", lw=0.6, ls=":")
+        ax_tbr.set_xlabel("training step")
+        ax_tir.legend(loc="lower right", fontsize=8, title="mean ± 1 SD across seeds", title_fontsize=8)
+    axes[0, 0].set_ylabel("TIR 70-180 (%)")
+    axes[1, 0].set_ylabel("TBR <70 (%)")
     return figure
 
 
@@ -524,3 +621,4 @@ plot_learning_curve = _writer(draw_learning_curve)
 plot_learning_curves = _writer(draw_learning_curves)
 plot_mean_bg_grid = _writer(draw_mean_bg_grid)
 plot_agp = _writer(draw_agp)
+plot_eval_curves = _writer(draw_eval_curves)

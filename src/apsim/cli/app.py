@@ -7,6 +7,7 @@ to stderr. :func:`build_app` takes the plugin manager, so tests can inject fake 
 from __future__ import annotations
 
 import sys
+import warnings
 
 import typer
 
@@ -26,6 +27,11 @@ class Context:
     def warn(self) -> None:
         for line in self.pm.warnings:
             print(f"warning: {line}", file=sys.stderr)
+
+
+def _show_note(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings reach the user as one ``note:`` line on stderr, never with a source line."""
+    print(f"note: {message}", file=sys.stderr)
 
 
 def _version(value: bool) -> None:
@@ -51,6 +57,7 @@ def build_app(pm: PluginManager) -> typer.Typer:
         version: bool = typer.Option(False, "--version", help="Print the version and exit.", callback=_version, is_eager=True),
     ) -> None:
         """apsim: an in-silico artificial-pancreas workbench (Hovorka model, deep Q-learning)."""
+        warnings.showwarning = _show_note
         ctx.warn()
 
     algos.add_commands(app, ctx)

@@ -20,7 +20,7 @@ from apsim.runs.trained import load_trained_policy
 
 SHOWN = ("tir_mean_trace", "tar_mean_trace", "tbr_mean_trace", "mu", "sigma", "tir_14", "tbr_14",
          "tir_mean", "tbr70_mean", "tbr54_mean", "cv_mean", "lbgi_mean", "hbgi_mean", "tdi_U_day_mean",
-         "severe_hypo_episodes")
+         "severe_hypo_episodes", "hypo70_events", "hypo54_events")
 
 
 def load_policy(ctx, algo: str | None, run: Path | None, scenario: str | None, seed: int):
@@ -64,6 +64,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
         scenario: str = typer.Option(None, "--scenario", help="Scenario file or built-in name (default: the run's, else the built-in default)."),
         episodes: int = typer.Option(100, "--episodes", min=1, help="Number of evaluation episodes."),
         skip_bolus: float = typer.Option(None, "--skip-bolus", min=0.0, max=1.0, help="Bolus-skip probability (overrides the scenario)."),
+        skip_mode: str = typer.Option(None, "--skip-mode", help="per_bolus (each bolus skipped with the probability) or per_episode (one bolus of the episode, with the probability); overrides the scenario."),
         seed: int = typer.Option(1000, "--seed", min=0, help="Evaluation seed; episode k uses SeedSequence([seed, k])."),
         out: Path = typer.Option(None, "--out", help="Output directory (default runs/<algo>-seed<N>/ or <run>/eval-seed<N>)."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Write into a non-empty output directory."),
@@ -74,11 +75,12 @@ def add_commands(app: typer.Typer, ctx) -> None:
 
         with reported_errors():
             name, policy, config, s, train_seed = load_policy(ctx, algo, run, scenario, seed)
-            if skip_bolus is not None:
-                s = s.with_skip_prob(skip_bolus)
+            if skip_bolus is not None or skip_mode is not None:
+                s = s.with_bolus_skipping(skip_bolus, skip_mode)
             check_reward(s, ctx.rewards)
             if out is None:
                 suffix = f"-skip{skip_bolus:g}" if skip_bolus is not None else ""
+                suffix += f"-{skip_mode}" if skip_mode is not None else ""
                 target = Path(run) / f"eval-seed{seed}{suffix}" if run is not None else Path("runs") / f"{name}-seed{seed}{suffix}"
             else:
                 target = out

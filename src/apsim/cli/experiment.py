@@ -86,12 +86,12 @@ def add_commands(app: typer.Typer, ctx) -> None:
             failed = [o for o in outcomes if not o.ok]
             for o in failed:
                 print(f"error: {o.job.label} failed: {o.message}", file=sys.stderr)
-            folders = [p for p in (target / "eval", target / "train") if p.is_dir()]
+            folders = [p for p in (target / "eval", target / "selection", target / "train") if p.is_dir()]
             folders += sorted({r.train_dir.parent for o in outcomes for r in o.job.runs if r.reused})
             if folders:
                 try:
                     build_report(folders, target / "report", overwrite=True, title=experiment.name,
-                                 order=experiment.algorithms)
+                                 order=experiment.algorithms, scenarios=list(experiment.arms) or None)
                 except ApsimError as err:
                     print(f"error: report: {'; '.join(err.problems)}", file=sys.stderr)
                     failed.append(err)

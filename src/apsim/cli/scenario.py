@@ -1,4 +1,4 @@
-"""``apsim scenario validate|schema``."""
+"""``apsim scenario validate|show|schema``."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import typer
+import yaml
 
 from apsim.cli.errors import reported_errors
 from apsim.errors import InputError
@@ -27,7 +28,7 @@ def check_reward(s: Scenario, rewards) -> None:
 
 
 def add_commands(app: typer.Typer, ctx) -> None:
-    group = typer.Typer(help="Validate scenario files and print their schema.", no_args_is_help=True)
+    group = typer.Typer(help="Validate and show scenarios, and print their schema.", no_args_is_help=True)
     app.add_typer(group, name="scenario")
 
     @group.command("validate")
@@ -37,6 +38,21 @@ def add_commands(app: typer.Typer, ctx) -> None:
             s = load_scenario(file)
             check_reward(s, ctx.rewards)
             print(describe(s))
+
+    @group.command("show")
+    def show(
+        name: str = typer.Argument("default", help="A built-in scenario name or a scenario file."),
+        as_json: bool = typer.Option(False, "--json", help="Print JSON instead of YAML."),
+    ) -> None:
+        """Print a scenario fully resolved: every field, defaults included."""
+        with reported_errors():
+            s = load_scenario(name)
+            check_reward(s, ctx.rewards)
+            data = s.model_dump(mode="json")
+            if as_json:
+                print(json.dumps(data, indent=2))
+            else:
+                print(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100), end="")
 
     @group.command("schema")
     def schema() -> None:

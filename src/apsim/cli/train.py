@@ -17,6 +17,7 @@ from apsim.errors import InputError
 from apsim.plugins import plugin_versions
 from apsim.resources import check_threads
 from apsim.scenario import load_scenario
+from apsim.runs.eval_curve import EVAL_EVERY
 from apsim.runs.train import CHECKPOINT_EVERY, train_group
 
 
@@ -69,6 +70,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
         set_: list[str] = typer.Option(None, "--set", help="Override a config field: key=value (repeatable)."),
         resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run (every seed's, with --seeds) from its checkpoint."),
         checkpoint_every: int = typer.Option(CHECKPOINT_EVERY, "--checkpoint-every", min=1, help="Steps between checkpoints."),
+        eval_every: int = typer.Option(EVAL_EVERY, "--eval-every", min=0, help="Steps between greedy evaluations on 5 fixed episodes, written to eval_curve.csv (0: none)."),
         threads: int = typer.Option(1, "--threads", min=1, help="Torch threads, at most the machine's cores (1 keeps results independent of the machine)."),
     ) -> None:
         """Train an agent; write config.json, model.pt and the learning curve (one run directory per seed)."""
@@ -90,7 +92,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
                 outcomes = train_group(
                     spec, config, s, steps=steps, seeds=group, outs=targets, resume=resume,
                     checkpoint_every=checkpoint_every, plugin_versions=plugin_versions(ctx.pm), progress=bar,
-                    rewards=ctx.rewards,
+                    rewards=ctx.rewards, eval_every=eval_every or None,
                 )
             episodes = ", ".join(str(o.episodes) for o in outcomes)
             print(f"trained {spec.name} for {steps} steps ({episodes} episodes) in {outcomes[0].seconds:.1f} s",

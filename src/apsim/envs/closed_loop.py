@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from apsim.envs.observation import ObservationExtras
 from apsim.episode import Sensor, clip_basal, meal_inputs, sample_cgm_noise, sample_meal_plan
 from apsim.scenario.models import Scenario
 from apsim.sim import PatientParameters, Simulator
@@ -40,7 +41,7 @@ class ClosedLoop:
         self.step_min = scenario.control.step_min
         self.duration = scenario.duration_min
         params = PatientParameters.from_weights(np.full(n, scenario.patient.weight_kg), scenario.patient.params)
-        self.sim = Simulator(params)
+        self.sim = Simulator(params, variant=scenario.model.variant)
         self.b_star = self.sim.b_star
         self.sensor = Sensor(scenario.sensor.kind, n)
         self.record = record
@@ -52,6 +53,7 @@ class ClosedLoop:
         self.cgm_history = np.zeros((n, scenario.control.bg_history_min))
         self.rate_history = np.zeros((n, scenario.control.action_history))
         self.meal_plans: list = [None] * n
+        self.extras = ObservationExtras(scenario, n) if scenario.control.observe.extras else None
         if record:
             self.trajectory = {
                 name: np.zeros((n, d)) for name in ("bg_mgdl", "basal_mU_min", "bolus_mU", "carbs_g", "cgm_mgdl")
@@ -83,6 +85,8 @@ class ClosedLoop:
         self.minute[index] = 0
         self.cgm_history[index] = cgm0[:, None]
         self.rate_history[index] = self.b_star[index, None]
+        if self.extras is not None:
+            self.extras.reset(index)
         if self.record:
             for name, values in self.trajectory.items():
                 values[index] = 0.0
@@ -90,9 +94,12 @@ class ClosedLoop:
             self.trajectory["cgm_mgdl"][index, 0] = cgm0
 
     def observation(self) -> np.ndarray:
-        """(n, bg_history + action_history) float32: CGM [mg/dL] then basal rates [mU/min],
-        oldest first (SPEC §3)."""
-        return np.concatenate([self.cgm_history, self.rate_history], axis=1).astype(np.float32)
+        """(n, obs_dim) float32: CGM [mg/dL] then basal rates [mU/min], oldest first, then any
+        extras (SPEC §3; :mod:`apsim.envs.observation`)."""
+        blocks = [self.cgm_history, self.rate_history]
+        if self.extras is not None:
+            blocks.append(self.extras.values(self.minute))
+        return np.concatenate(blocks, axis=1).astype(np.float32)
 
     def step(self, basal_mU_min: np.ndarray) -> StepReadings:
         """Deliver the requested basal rates (clipped by the pump) for one control step."""
@@ -106,6 +113,8 @@ class ClosedLoop:
         bolus = self.bolus[self._rows, minutes]
         bg = self.sim.advance(carbs, basal[:, None] + bolus)
         cgm = self.sensor.read(bg, minutes + 1, self.noise)
+        if self.extras is not None:
+            self.extras.record(minutes, basal, bolus, self.b_star)
         if self.record:
             self._record(minutes, basal, bolus, carbs, bg, cgm)
         self.minute += self.step_min
@@ -149,6 +158,8 @@ class ClosedLoop:
         }
         if self.noise is not None:
             state["noise"] = self.noise.copy()
+        if self.extras is not None:
+            state["extras"] = self.extras.get_state()
         return state
 
     def set_state(self, state: dict) -> None:
@@ -158,3 +169,5 @@ class ClosedLoop:
         if self.noise is not None:
             self.noise[:] = np.asarray(state["noise"])
         self.sensor.set_state({k: np.asarray(v) for k, v in state["sensor"].items()})
+        if self.extras is not None:
+            self.extras.set_state(state["extras"])

@@ -3,9 +3,11 @@
 SPEC §3: a step is ``control.step_min`` minutes; the observation is the last
 ``bg_history_min`` CGM readings and the last ``action_history`` basal rates; a discrete action
 picks a multiple of the patient's b*, a ``rate`` action is the basal rate itself [mU/min].
-The reward is the named reward of the step's CGM readings, replaced by the penalty when the
-reading at the end of the step is outside the range; in training mode (and when the scenario
-says so) that also terminates the episode. Evaluation mode never terminates early.
+The reward is the named reward of the step's CGM readings, replaced by the penalty (when one
+is set) when the reading at the end of the step is outside ``range_mgdl``. In training mode
+``reward.terminate`` ends an episode when that reading leaves ``range_mgdl``
+(``out_of_range``) or ``extreme_mgdl`` (``extreme``), or never. Evaluation mode never
+terminates early.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from gymnasium import spaces
 
 from apsim.envs.closed_loop import ClosedLoop
+from apsim.envs.observation import observation_bounds
 from apsim.envs.rewards import RewardRegistry, builtin_rewards
 from apsim.errors import InputError
 from apsim.scenario import Scenario, load_scenario
@@ -61,12 +64,9 @@ class EnvCore:
         self.loop = ClosedLoop(self.scenario, n, record=record)
         self.multipliers = np.asarray(self.scenario.control.actions, dtype=np.float64)
         self.steps = np.zeros(n, dtype=np.int64)
-        self._terminates = mode == "train" and self.scenario.reward.terminate
-        c = self.scenario.control
-        high = np.concatenate(
-            [np.full(c.bg_history_min, OBS_MAX_MGDL), np.full(c.action_history, self.scenario.pump.max_basal_mU_min)]
-        ).astype(np.float32)
-        self.single_observation_space = spaces.Box(low=0.0, high=high, dtype=np.float32)
+        self._termination_range = self.scenario.reward.termination_range_mgdl if mode == "train" else None
+        low, high = observation_bounds(self.scenario, OBS_MAX_MGDL)
+        self.single_observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
         if action_mode == "discrete":
             self.single_action_space: spaces.Space = spaces.Discrete(len(self.multipliers))
         else:
@@ -100,11 +100,15 @@ class EnvCore:
         readings = self.loop.step(self.rates(actions))
         settings = self.scenario.reward
         reward = np.asarray(self.reward_fn(readings.cgm_mgdl, settings), dtype=np.float64)
-        low, high = settings.range_mgdl
         last = readings.cgm_mgdl[:, -1]
-        out_of_range = (last < low) | (last > high)
-        reward = np.where(out_of_range, settings.penalty, reward)
+        if settings.penalty is not None:
+            low, high = settings.range_mgdl
+            reward = np.where((last < low) | (last > high), settings.penalty, reward)
         self.steps += 1
-        terminated = out_of_range if self._terminates else np.zeros_like(out_of_range)
+        if self._termination_range is None:
+            terminated = np.zeros(self.loop.n, dtype=bool)
+        else:
+            low, high = self._termination_range
+            terminated = (last < low) | (last > high)
         truncated = ~terminated & (self.steps >= self.loop.n_steps)
         return reward, terminated, truncated, readings

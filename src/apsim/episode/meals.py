@@ -1,9 +1,27 @@
 """Meals and meal boluses of one episode (SPEC §2).
 
-For every candidate meal (each daily meal on each day the episode touches, in time order) the
-generator draws, as four vectors in this order: the carbohydrate noise, the time shift, the
-patient's carb-counting error, and the skip decision. Every draw is made even when its
-setting makes it moot (zero noise, skip_prob 0), so the draws never shift.
+Candidate meals are each daily meal on each day the episode touches, in time order. For
+every candidate the episode's generator ``rng`` draws, as four vectors in this order: the
+carbohydrate noise, the time shift, the patient's carb-counting error, and the per-bolus skip
+decision. Every draw is made even when its setting makes it moot (zero noise, skip_prob 0,
+``meals.repeat_daily: false``, ``bolus.skip_mode: per_episode``), so the draws never shift
+and runs that differ only in those settings stay paired meal for meal.
+
+A candidate is eaten when its (shifted) minute falls inside [0, duration) and, with
+``meals.repeat_daily: false``, when it belongs to day 1 (the source study's code ate day 1's
+meals only).
+
+Bolus skipping, ``bolus.skip_mode``:
+
+- ``per_bolus`` (the default): each bolus is skipped when its draw is below ``skip_prob``.
+- ``per_episode`` (the source study's code): with probability ``skip_prob`` one bolus of
+  the episode, chosen uniformly among the meals eaten, is skipped. Its two draws (skip or
+  not, then which bolus) come from a child stream, never from ``rng`` itself, so the meal
+  draws, the CGM noise drawn after them and every later episode are the same as under
+  ``per_bolus``. The child stream is a pure function of ``rng``'s state at the start of the
+  episode (:func:`skip_stream`): an evaluation episode drawing from SeedSequence([s, k]) gets
+  the same skip whatever ran before it, and a resumed run gets the same skips as an
+  uninterrupted one.
 """
 
 from __future__ import annotations
@@ -15,6 +33,9 @@ import numpy as np
 from apsim.scenario.models import Scenario
 
 MINUTES_PER_DAY = 1440
+
+#: Tag mixed into the seed of the per-episode skip stream ("SKIP" in ASCII).
+SKIP_TAG = 0x534B4950
 
 
 @dataclass(frozen=True)
@@ -32,20 +53,60 @@ class MealPlan:
     skipped: np.ndarray
 
 
+def skip_stream(rng: np.random.Generator) -> np.random.Generator:
+    """The child stream of the per-episode bolus skip, read from ``rng`` without drawing.
+
+    ``Generator(PCG64(SeedSequence([*words, SKIP_TAG])))``, where ``words`` are the four
+    32-bit words, least significant first, of the 128-bit PCG64 state integer
+    ``rng.bit_generator.state["state"]["state"]``. Only PCG64-family bit generators (the
+    ones apsim and gymnasium seed) are supported.
+    """
+    state = rng.bit_generator.state
+    inner = state.get("state")
+    value = inner.get("state") if isinstance(inner, dict) else None
+    if not isinstance(value, int):
+        raise TypeError(
+            f"bolus.skip_mode per_episode needs a PCG64 generator (got {state.get('bit_generator', '?')})"
+        )
+    words = [(value >> (32 * i)) & 0xFFFFFFFF for i in range(4)]
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([*words, SKIP_TAG])))
+
+
+def _candidates(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nominal minute [min], nominal carbs [g] and day index (0 = day 1) of every candidate meal."""
+    days = -(-scenario.duration_min // MINUTES_PER_DAY)
+    daily = scenario.meals.daily
+    minutes = np.array([d * MINUTES_PER_DAY + meal.minute_of_day for d in range(days) for meal in daily], np.int64)
+    carbs = np.array([meal.carbs_g for _ in range(days) for meal in daily], dtype=np.float64)
+    day = np.repeat(np.arange(days, dtype=np.int64), len(daily))
+    return minutes, carbs, day
+
+
+def _one_skipped(child: np.random.Generator, n_meals: int, skip_prob: float) -> np.ndarray:
+    """Per-episode skips over ``n_meals`` eaten meals: two draws from ``child``, always made.
+
+    The first U(0, 1) decides whether a bolus is skipped (below ``skip_prob``), the second
+    which one, uniformly.
+    """
+    skip_u, which_u = child.random(), child.random()
+    skipped = np.zeros(n_meals, dtype=bool)
+    if n_meals and skip_u < skip_prob:
+        skipped[min(int(which_u * n_meals), n_meals - 1)] = True
+    return skipped
+
+
 def sample_meal_plan(scenario: Scenario, rng: np.random.Generator) -> MealPlan:
     """Draw one episode's meals and boluses from ``rng``.
 
     Amounts get U(−noise, +noise) g (clipped at 0 g); times move by one of the listed
     shifts; the estimate is the true amount × (1 + U(−e, +e)) and the bolus is
-    estimate / carb ratio; each bolus is skipped with probability ``skip_prob``. Meals
-    falling outside [0, duration) are dropped.
+    estimate / carb ratio [U], given in mU. Meals falling outside [0, duration), and with
+    ``repeat_daily: false`` the meals of days after the first, are dropped. Boluses are
+    skipped per ``bolus.skip_mode`` (module docstring).
     """
     meals, bolus = scenario.meals, scenario.bolus
-    days = -(-scenario.duration_min // MINUTES_PER_DAY)
-    nominal_minutes = np.array(
-        [day * MINUTES_PER_DAY + meal.minute_of_day for day in range(days) for meal in meals.daily], dtype=np.int64
-    )
-    nominal_carbs = np.array([meal.carbs_g for _ in range(days) for meal in meals.daily], dtype=np.float64)
+    child = skip_stream(rng) if bolus.skip_mode == "per_episode" else None  # before any draw
+    nominal_minutes, nominal_carbs, day = _candidates(scenario)
     k = nominal_minutes.size
     carbs_u, shift_u, estimate_u, skip_u = rng.random(k), rng.random(k), rng.random(k), rng.random(k)
 
@@ -53,11 +114,16 @@ def sample_meal_plan(scenario: Scenario, rng: np.random.Generator) -> MealPlan:
     shifts = np.asarray(meals.time_shifts_min, dtype=np.int64)
     minutes = nominal_minutes + shifts[np.minimum((shift_u * shifts.size).astype(np.int64), shifts.size - 1)]
     estimate = carbs * (1.0 + bolus.carb_error * (2.0 * estimate_u - 1.0))
-    skipped = skip_u < bolus.skip_prob
-    bolus_mU = np.where(skipped, 0.0, 1000.0 * estimate / bolus.carb_ratio_g_per_U)
 
     kept = (minutes >= 0) & (minutes < scenario.duration_min)
-    return MealPlan(minutes[kept], carbs[kept], bolus_mU[kept], skipped[kept])
+    if not meals.repeat_daily:
+        kept &= day == 0
+    if child is None:
+        skipped = skip_u[kept] < bolus.skip_prob
+    else:
+        skipped = _one_skipped(child, int(kept.sum()), bolus.skip_prob)
+    bolus_mU = np.where(skipped, 0.0, 1000.0 * estimate[kept] / bolus.carb_ratio_g_per_U)
+    return MealPlan(minutes[kept], carbs[kept], bolus_mU, skipped)
 
 
 def meal_inputs(plan: MealPlan, duration_min: int, meal_duration_min: int) -> tuple[np.ndarray, np.ndarray]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from apsim.errors import InputError
 from apsim.scenario import Scenario, builtin_names, load_scenario, read_mapping, validate_model
@@ -41,11 +41,24 @@ class Overrides(_Strict):
 
 
 class Evaluation(_Strict):
-    """How every agent is judged: episodes, evaluation seed, and bolus-skip probabilities."""
+    """How every agent is judged: episodes, evaluation seed, and bolus-skip probabilities.
+
+    ``selection_seed`` (optional) evaluates every run once more on another seed, into
+    ``selection/``: a choice made on those episodes (e.g. the winning arm of a study) is
+    then reported on ``seed``'s episodes, which it never saw.
+    """
 
     episodes: Annotated[int, Field(ge=1)] = 100
     seed: Annotated[int, Field(ge=0)] = 1000
     skip_probs: list[Annotated[float, Field(ge=0, le=1)]] = Field(default_factory=lambda: [0.0], min_length=1)
+    selection_seed: Annotated[int, Field(ge=0)] | None = None
+
+    @field_validator("selection_seed")
+    @classmethod
+    def _not_the_report_seed(cls, value: int | None, info) -> int | None:
+        if value is not None and value == info.data.get("seed"):
+            raise ValueError("must differ from seed: a choice is reported on episodes it was not made on")
+        return value
 
 
 class Experiment(_Strict):
@@ -62,6 +75,12 @@ class Experiment(_Strict):
         default=None,
         description="Name of an experiment whose output sits beside this one; its finished "
         "training runs are reused when their configuration matches.",
+    )
+    arms: dict[Slug, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="Named variants of the scenario, each a mapping of dotted scenario keys to values "
+        "(reward.kind: gaussian-safe). Every algorithm x seed runs in every arm, and the arm's name "
+        "becomes its scenario's name.",
     )
 
     @field_validator("algorithms", "seeds")
@@ -85,6 +104,34 @@ def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+def arm_scenarios(experiment: Experiment, scenario: Scenario) -> dict[str | None, Scenario]:
+    """The scenario of every arm (its overrides applied, named after it), or ``{None: scenario}``.
+
+    Every problem of every arm is reported at once, located as ``arms.NAME.dotted.key``.
+    """
+    if not experiment.arms:
+        return {None: scenario}
+    arms: dict[str | None, Scenario] = {}
+    problems: list[str] = []
+    for name, overrides in experiment.arms.items():
+        data = scenario.model_dump(mode="json")
+        for key, value in overrides.items():
+            if key == "name":
+                problems.append(f"• arms.{name}.name: an arm's scenario is named after the arm")
+                continue
+            set_dotted(data, key, value)
+        data["name"] = name
+        try:
+            arms[name] = Scenario.model_validate(data)
+        except ValidationError as err:
+            for problem in err.errors(include_url=False):
+                loc = ".".join(str(part) for part in problem["loc"])
+                problems.append(f"• arms.{name}.{loc}: {problem['msg']}")
+    if problems:
+        raise InputError(*problems)
+    return arms
+
+
 def load_experiment(path: Path, assignments: dict[str, Any] | None = None) -> tuple[Experiment, Scenario]:
     """The experiment in ``path`` with dotted ``--set`` assignments applied, and its scenario."""
     path = Path(path)
@@ -101,4 +148,5 @@ def load_experiment(path: Path, assignments: dict[str, Any] | None = None) -> tu
         scenario = load_scenario(experiment.scenario)
     else:
         raise InputError(f"• scenario: {experiment.scenario!r} is neither a file next to {path.name} nor a built-in scenario")
+    arm_scenarios(experiment, scenario)  # every arm's overrides are checked before anything runs
     return experiment, scenario

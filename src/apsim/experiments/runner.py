@@ -9,7 +9,11 @@ Layout of the output directory::
     experiment.json                  the resolved experiment and versions
     train/<algo>-seed<N>/            training runs (SPEC §7)
     eval/<algo>-seed<N>-skip<P>/     evaluations of each run at each skip probability
-    report/                          ``apsim report`` over eval/ and train/
+    selection/<algo>-seed<N>-skip<P>/  the same on ``evaluation.selection_seed`` (if set)
+    report/                          ``apsim report`` over eval/ and train/ (and selection.md)
+
+With ``arms``, every arm has its own folder level: ``train/<arm>/<algo>-seed<N>/``,
+``eval/<arm>/...`` and ``selection/<arm>/...``, and a job is one algorithm in one arm.
 
 It is resumable: finished trainings and evaluations whose records match what the experiment
 asks for are skipped, an interrupted training resumes from its checkpoint, and a training of
@@ -36,7 +40,7 @@ from pydantic import ValidationError
 from apsim.artifacts.io import write_json
 from apsim.errors import ApsimError, InputError
 from apsim.inputs import read_json
-from apsim.experiments.models import Experiment
+from apsim.experiments.models import Experiment, arm_scenarios
 from apsim.policy import AlgorithmRegistry
 from apsim.runs.evaluation import evaluation_record
 from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord, package_versions
@@ -60,10 +64,12 @@ class Run:
     reused: bool
     evaluations: tuple[tuple[float, Path], ...]
     retrain: bool = False
+    arm: str | None = None
+    selections: tuple[tuple[float, Path], ...] = ()
 
     @property
     def label(self) -> str:
-        return f"{self.algo}-seed{self.seed}"
+        return f"{self.arm + '/' if self.arm else ''}{self.algo}-seed{self.seed}"
 
 
 @dataclass(frozen=True)
@@ -74,11 +80,14 @@ class Job:
     learning: bool
     config: dict[str, Any]
     runs: tuple[Run, ...]
+    arm: str | None = None
+    scenario: dict[str, Any] | None = None  # the arm's scenario (None: the experiment's)
 
     @property
     def label(self) -> str:
         seeds = ",".join(str(r.seed) for r in self.runs)
-        return f"{self.algo}-seed{seeds}" if len(self.runs) == 1 else f"{self.algo}-seeds{seeds}"
+        name = f"{self.algo}-seed{seeds}" if len(self.runs) == 1 else f"{self.algo}-seeds{seeds}"
+        return f"{self.arm}/{name}" if self.arm else name
 
     @property
     def reused(self) -> bool:
@@ -96,10 +105,13 @@ class JobOutcome:
     notes: list[str] = field(default_factory=list)
 
 
-def expected_evaluation(run: Run, experiment: Experiment, scenario: Scenario, skip_prob: float) -> EvaluationRecord:
-    """The record the evaluation of ``run`` at ``skip_prob`` writes (its identity decides reuse)."""
+def expected_evaluation(run: Run, experiment: Experiment, scenario: Scenario, skip_prob: float,
+                        seed: int | None = None) -> EvaluationRecord:
+    """The record the evaluation of ``run`` at ``skip_prob`` writes (its identity decides reuse);
+    on the experiment's evaluation seed unless ``seed`` is given."""
     return evaluation_record(run.algo, run.config, scenario.with_skip_prob(skip_prob),
-                             episodes=experiment.evaluation.episodes, seed=experiment.evaluation.seed,
+                             episodes=experiment.evaluation.episodes,
+                             seed=experiment.evaluation.seed if seed is None else seed,
                              run=run.train_dir, train_seed=run.seed)
 
 
@@ -113,6 +125,7 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
     a training is planned to be replaced instead.
     """
     problems, stale, jobs = [], [], []
+    arms = arm_scenarios(experiment, scenario)
     for algo in experiment.algorithms:
         try:
             spec = registry.get(algo)
@@ -132,29 +145,11 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
             continue
         config = config_model.model_dump(mode="json")
         seeds = experiment.seeds if spec.kind == "learning" else experiment.seeds[:1]
-        runs: list[Run] = []
-        for seed in seeds:
-            name = f"{algo}-seed{seed}"
-            train_dir, reused, retrain = None, False, False
-            if spec.kind == "learning":
-                expected = training_record(spec, config_model, scenario, steps=experiment.steps, seed=seed,
-                                           checkpoint_every=CHECKPOINT_EVERY)
-                train_dir = out / "train" / name
-                if experiment.reuse:
-                    candidate = RunDir(out.parent / experiment.reuse / "train" / name)
-                    if candidate.status(expected) == "complete":
-                        train_dir, reused = candidate.path, True
-                if not reused and RunDir(train_dir).status(expected) == "stale":
-                    if overwrite:
-                        retrain = True
-                    else:
-                        differ = RunDir(train_dir).differences(expected) or ["files missing"]
-                        stale.append(f"{name} ({', '.join(differ)})")
-            evaluations = tuple(
-                (p, out / "eval" / f"{name}-skip{p:g}") for p in experiment.evaluation.skip_probs
-            )
-            runs.append(Run(algo, seed, spec.kind == "learning", config, train_dir, reused, evaluations, retrain))
-        jobs.append(Job(algo, spec.kind == "learning", config, tuple(runs)))
+        for arm, arm_scenario in arms.items():
+            runs = [_plan_run(experiment, arm, arm_scenario, spec, config_model, seed, out, overwrite, stale)
+                    for seed in seeds]
+            jobs.append(Job(algo, spec.kind == "learning", config, tuple(runs), arm,
+                            None if arm is None else arm_scenario.model_dump(mode="json")))
     if problems:
         raise InputError(*problems)
     if stale:
@@ -163,6 +158,34 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
             "rerun with --overwrite to retrain them, or give another --out to keep both",
         )
     return jobs
+
+
+def _plan_run(experiment: Experiment, arm: str | None, scenario: Scenario, spec, config_model, seed: int,
+              out: Path, overwrite: bool, stale: list[str]) -> Run:
+    """One (arm, algorithm, seed): where it trains (or which finished run it reuses) and evaluates."""
+    name = f"{spec.name}-seed{seed}"
+    sub = Path(arm) if arm else Path()
+    train_dir, reused, retrain = None, False, False
+    if spec.kind == "learning":
+        expected = training_record(spec, config_model, scenario, steps=experiment.steps, seed=seed,
+                                   checkpoint_every=CHECKPOINT_EVERY)
+        train_dir = out / "train" / sub / name
+        if experiment.reuse:
+            candidate = RunDir(out.parent / experiment.reuse / "train" / sub / name)
+            if candidate.status(expected) == "complete":
+                train_dir, reused = candidate.path, True
+        if not reused and RunDir(train_dir).status(expected) == "stale":
+            if overwrite:
+                retrain = True
+            else:
+                differ = RunDir(train_dir).differences(expected) or ["files missing"]
+                stale.append(f"{(sub / name).as_posix()} ({', '.join(differ)})")
+    skips = experiment.evaluation.skip_probs
+    evaluations = tuple((p, out / "eval" / sub / f"{name}-skip{p:g}") for p in skips)
+    selections = () if experiment.evaluation.selection_seed is None else \
+        tuple((p, out / "selection" / sub / f"{name}-skip{p:g}") for p in skips)
+    return Run(spec.name, seed, spec.kind == "learning", config_model.model_dump(mode="json"), train_dir, reused,
+               evaluations, retrain, arm, selections)
 
 
 def _train_job(job: Job, spec, config, scenario: Scenario, experiment: Experiment, registry: AlgorithmRegistry,
@@ -266,7 +289,7 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
             pm = make_plugin_manager()
             registry, rewards, versions = collect_algorithms(pm), collect_rewards(pm), plugin_versions(pm)
         experiment = Experiment.model_validate(experiment_data)
-        scenario = Scenario.model_validate(scenario_data)
+        scenario = Scenario.model_validate(job.scenario if job.scenario is not None else scenario_data)
         spec = registry.get(job.algo)
         config = spec.config.model_validate(job.config)
 
@@ -277,17 +300,19 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
         policies = _train_job(job, spec, config, scenario, experiment, registry, versions, rewards, report,
                               skipped, notes)
         for run, policy, config_record in policies:
-            for skip_prob, eval_dir in run.evaluations:
-                status = RunDir(eval_dir).status(expected_evaluation(run, experiment, scenario, skip_prob))
-                if status == "complete":
-                    skipped.append(f"evaluation {run.label} skip {skip_prob:g}")
-                    continue
-                if status == "stale":
-                    notes.append(f"re-evaluated {run.label} skip {skip_prob:g}: configuration changed")
-                evaluate_run(policy, run.algo, config_record, scenario.with_skip_prob(skip_prob),
-                             episodes=experiment.evaluation.episodes, seed=experiment.evaluation.seed,
-                             out=eval_dir, overwrite=True, run=run.train_dir, plugin_versions=versions,
-                             train_seed=run.seed, rewards=rewards)
+            targets = [(experiment.evaluation.seed, "evaluation", run.evaluations),
+                       (experiment.evaluation.selection_seed, "selection", run.selections)]
+            for seed, kind, folders in targets:
+                for skip_prob, eval_dir in folders:
+                    status = RunDir(eval_dir).status(expected_evaluation(run, experiment, scenario, skip_prob, seed))
+                    if status == "complete":
+                        skipped.append(f"{kind} {run.label} skip {skip_prob:g}")
+                        continue
+                    if status == "stale":
+                        notes.append(f"re-evaluated ({kind}) {run.label} skip {skip_prob:g}: configuration changed")
+                    evaluate_run(policy, run.algo, config_record, scenario.with_skip_prob(skip_prob),
+                                 episodes=experiment.evaluation.episodes, seed=seed, out=eval_dir, overwrite=True,
+                                 run=run.train_dir, plugin_versions=versions, train_seed=run.seed, rewards=rewards)
         if queue is not None:
             queue.put((index, experiment.steps))
         return JobOutcome(job, True, seconds=time.perf_counter() - started, skipped=skipped, notes=notes)
@@ -348,8 +373,8 @@ def run_experiment(experiment: Experiment, scenario: Scenario, registry: Algorit
             "command": "experiment",
             "experiment": experiment.model_dump(mode="json"),
             "scenario": scenario.model_dump(mode="json"),
-            "jobs": [{"algo": j.algo, "seeds": [r.seed for r in j.runs]} for j in planned],
-            "runs": [{"algo": r.algo, "seed": r.seed,
+            "jobs": [{"arm": j.arm, "algo": j.algo, "seeds": [r.seed for r in j.runs]} for j in planned],
+            "runs": [{"arm": r.arm, "algo": r.algo, "seed": r.seed,
                       "train_dir": None if r.train_dir is None else r.train_dir.as_posix(),
                       "reused": r.reused} for j in planned for r in j.runs],
             "versions": package_versions(plugin_versions),

@@ -17,5 +17,5 @@ def register_algorithms(register) -> None:
 
 @hookimpl
 def register_rewards(register) -> None:
-    for name, fn, summary in BUILTIN_REWARDS:
-        register(name, fn, summary)
+    for name, fn, summary, bounds in BUILTIN_REWARDS:
+        register(name, fn, summary, bounds=bounds)

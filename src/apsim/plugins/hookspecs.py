@@ -29,9 +29,11 @@ def register_algorithms(register) -> None:
 
 @hookspec
 def register_rewards(register) -> None:
-    """Register rewards by calling ``register(name, fn, summary)``.
+    """Register rewards by calling ``register(name, fn, summary, bounds=(r_min, r_max))``.
 
     ``fn(cgm_mgdl, settings)`` maps the CGM readings of one step, shape (n, step_min) in mg/dL,
     and the scenario's ``reward`` settings to rewards of shape (n,). Scenarios then select it
-    with ``reward: {kind: name}``.
+    with ``reward: {kind: name}``. ``bounds`` are the least and greatest reward one step can
+    get (default None: unbounded); C51's support is derived from them, so a reward without
+    bounds needs explicit ``v_min``/``v_max`` for the distributional presets.
     """

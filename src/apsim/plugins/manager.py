@@ -141,11 +141,11 @@ def collect_rewards(pm: PluginManager, registry: RewardRegistry | None = None) -
     def make_register(plugin: object, plugin_name: str):
         package, _ = pm.origin(plugin)
 
-        def register(name, fn, summary=""):
+        def register(name, fn, summary="", bounds=None):
             if name in registry and registry.get(name) is fn:
                 return
             try:
-                registry.register(name, fn, summary, package)
+                registry.register(name, fn, summary, package, bounds=bounds)
             except (ValueError, TypeError) as err:
                 pm.warnings.append(f"plugin {plugin_name!r}: {err}; ignored")
 

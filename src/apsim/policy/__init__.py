@@ -8,6 +8,7 @@
 
 from apsim.policy.contract import (
     CURVE_COLUMNS,
+    EVAL_CURVE_COLUMNS,
     GroupTrainingSession,
     Patients,
     Policy,
@@ -19,6 +20,7 @@ from apsim.policy.registry import AlgorithmRegistry, AlgorithmSpec, check_regist
 
 __all__ = [
     "CURVE_COLUMNS",
+    "EVAL_CURVE_COLUMNS",
     "AlgorithmRegistry",
     "AlgorithmSpec",
     "GroupTrainingSession",

@@ -24,6 +24,10 @@ CURVE_COLUMNS = ("episode", "step", "return", "length")
 ``learning_curve.csv`` stores it: episode index, env steps taken when it ended, its
 undiscounted return (reward units), its length (steps)."""
 
+EVAL_CURVE_COLUMNS = ("step", "episode", "tir", "tbr70", "hypo54_events")
+"""One ``eval_curve.csv`` row (``TrainingSession.record_evaluation``): env steps taken, the
+evaluation episode's index, its TIR 70-180 and TBR < 70 [%], and its level-2 hypo events."""
+
 
 @dataclass(frozen=True)
 class Patients:
@@ -70,7 +74,11 @@ class TrainingSession:
       continue from on ``--resume`` (None otherwise);
     - ``progress(steps_done, episodes_done, recent_return)``: cheap progress reports;
     - ``rewards``: the reward registry of the plugin manager that started the run (pass it
-      to environments you build yourself; ``make_env`` already does).
+      to environments you build yourself; ``make_env`` already does);
+    - ``eval_every`` and ``record_evaluation(step, policy)``: every ``eval_every`` env steps
+      (None: never), hand the session your current greedy policy (a :class:`Policy`); it is
+      run on a few fixed evaluation episodes and recorded in ``eval_curve.csv``. It must not
+      draw from the learner's random streams.
     """
 
     scenario: Scenario
@@ -83,6 +91,8 @@ class TrainingSession:
     resume_state: dict | None = None
     progress: Callable[[int, int, float], None] = field(default=lambda steps, episodes, ret: None)
     rewards: Any = None
+    eval_every: int | None = None
+    record_evaluation: Callable[[int, Any], None] = field(default=lambda step, policy: None)
 
 
 @dataclass

@@ -1,11 +1,28 @@
 """Building a report directory from saved runs (CSV files only, no simulation).
 
-Writes ``comparison.csv`` and ``comparison.md`` (mean ± SD across seeds, ``basal`` first,
-best value of each column in bold), ``paired.csv`` (each algorithm against ``basal`` on the
-same episodes, bootstrap 95 % CI), ``learning_curves.png``, ``mean_bg_grid.png``,
-``agp.png``, an ``index.md`` that puts them together, and ``report.json``, apsim's mark
-that the directory is a report (only such a directory is rewritten without ``--overwrite``). Every file is built from the rows
-in memory; nothing written here is read back.
+Writes ``comparison.csv`` and ``comparison.md`` (mean ± SD across seeds; rows grouped by
+scenario, i.e. by arm for an experiment with arms, then ``basal`` first; best value of each
+column in bold within a scenario and skip probability), ``paired.csv`` (each algorithm
+against ``basal`` of the same scenario on the same episodes, bootstrap 95 % CI),
+``learning_curves.png``, ``eval_curves.png`` (the greedy evaluation during training, from
+the training runs that hold ``eval_curve.csv``; absent when none does),
+``mean_bg_grid.png``, ``agp.png``, an ``index.md`` that puts them together, and
+``report.json``, apsim's mark that the directory is a report (only such a directory is
+rewritten without ``--overwrite``; a rebuilt report removes the files of its previous build
+that it no longer writes, and only those). Every file is built from the rows in memory;
+nothing written here is read back.
+
+Runs of different scenarios are never pooled: every table row and figure panel or line
+belongs to one scenario, named in a ``scenario`` column (first) and, when the report holds
+several, in the figures' titles or labels. Runs that share a scenario name but differ in
+its settings are shown apart as ``NAME#1``, ``NAME#2`` (see
+:func:`apsim.report.collect.distinguish_scenarios`), with a note in index.md.
+
+Selection evaluations (``.../selection/<arm>/<run>/``, see :mod:`apsim.report.selection`)
+are not pooled with the test evaluations either: when any are found, the report writes
+``selection.csv`` and ``selection.md`` and a selection section in index.md, and the
+comparison uses the test evaluations (or, for a folder that holds selection runs only, the
+selection runs, as index.md then says).
 """
 
 from __future__ import annotations
@@ -22,7 +39,9 @@ from apsim.artifacts import plots
 from apsim.artifacts.io import format_value, write_csv, write_json, write_text
 from apsim.errors import InputError
 from apsim.inputs import read_json
-from apsim.report.collect import EvaluationRun, TrainingRun, scan_runs
+from apsim.report.collect import SELECTION_FOLDER, EvaluationRun, TrainingRun, distinguish_scenarios, scan_runs
+from apsim.report.markdown import md_escape
+from apsim.report.selection import SELECTION_FILES, select_arm, selection_markdown, write_selection_files
 from apsim.report.tables import (
     PAIRED_COLUMNS,
     PAIRED_METRICS,
@@ -31,42 +50,41 @@ from apsim.report.tables import (
     comparison_rows,
     group_evaluations,
     paired_rows,
+    scenario_rank,
 )
 
 STUDY_COLUMNS = ("tir_mean_trace", "tar_mean_trace", "tbr_mean_trace", "mu", "sigma", "tir_14", "tar_14", "tbr_14")
-CONSENSUS_COLUMNS = ("tir_mean", "titr_mean", "tbr70_mean", "tbr54_mean", "tar180_mean", "tar250_mean",
-                     "mean_bg_mean", "sd_bg_mean", "cv_mean", "gmi_mean", "lbgi_mean", "hbgi_mean",
-                     "basal_mean_mean", "sigma_a_mean", "tdi_U_day_mean", "severe_hypo_episodes")
+#: The consensus table: the safety figures (TBR < 54, level-2 events, episodes below 54) side by side.
+CONSENSUS_COLUMNS = ("tir_mean", "titr_mean", "tbr70_mean", "tbr54_mean", "hypo54_events", "severe_hypo_episodes",
+                     "tar180_mean", "tar250_mean", "mean_bg_mean", "sd_bg_mean", "cv_mean", "gmi_mean",
+                     "lbgi_mean", "hbgi_mean", "basal_mean_mean", "sigma_a_mean", "tdi_U_day_mean")
 REPORT_RECORD = "report.json"
 """apsim's mark on a report directory: only a directory holding it may be rewritten."""
 REPORT_FILES = ("index.md", "comparison.csv", "comparison.md", "paired.csv", "learning_curves.png",
-                "mean_bg_grid.png", "agp.png")
-FIGURE_CAPTIONS = (("learning_curves.png", "Learning curves"), ("mean_bg_grid.png", "Mean BG"),
-                   ("agp.png", "Ambulatory glucose profile"))
+                "eval_curves.png", "mean_bg_grid.png", "agp.png", *SELECTION_FILES)
+FIGURE_CAPTIONS = (("learning_curves.png", "Learning curves"),
+                   ("eval_curves.png", "Greedy evaluation during training"),
+                   ("mean_bg_grid.png", "Mean BG"), ("agp.png", "Ambulatory glucose profile"))
+
+__all__ = ["build_report", "check_report_dir", "comparison_markdown", "index_markdown", "markdown_table",
+           "md_escape", "paired_markdown"]
 
 
-_MARKDOWN_SPECIAL = str.maketrans({c: "\\" + c for c in "\\`*_{}[]()#+!|~"} | {"<": "&lt;", ">": "&gt;", "&": "&amp;"})
-
-
-def md_escape(text: object) -> str:
-    """``text`` as literal Markdown text: no emphasis, links, table cells or HTML from data."""
-    return " ".join(str(text).split()).translate(_MARKDOWN_SPECIAL)
-
-
-def _cell(row: dict, name: str, best: dict[tuple[float, str], float]) -> str:
+def _cell(row: dict, name: str, best: dict[tuple[str, float, str], float]) -> str:
     value = float(row[name])
     if math.isnan(value):
         return "–"
     sd = float(row[f"{name}_seed_sd"])
     text = f"{value:.2f}" if math.isnan(sd) else f"{value:.2f} ± {sd:.2f}"
-    return f"**{text}**" if best.get((float(row["skip_prob"]), name)) == value else text
+    return f"**{text}**" if best.get((str(row["scenario"]), float(row["skip_prob"]), name)) == value else text
 
 
-def markdown_table(rows: list[dict], columns: tuple[str, ...], best: dict[tuple[float, str], float]) -> str:
-    head = "| algo | skip | n | " + " | ".join(columns) + " |"
-    rule = "|" + "---|" * (3 + len(columns))
+def markdown_table(rows: list[dict], columns: tuple[str, ...], best: dict[tuple[str, float, str], float]) -> str:
+    head = "| scenario | algo | skip | n | " + " | ".join(columns) + " |"
+    rule = "|" + "---|" * (4 + len(columns))
     body = [
-        f"| {md_escape(r['algo'])} | {float(r['skip_prob']):g} | {r['n_seeds']} | " + " | ".join(_cell(r, c, best) for c in columns) + " |"
+        f"| {md_escape(r['scenario'])} | {md_escape(r['algo'])} | {float(r['skip_prob']):g} | {r['n_seeds']} | "
+        + " | ".join(_cell(r, c, best) for c in columns) + " |"
         for r in rows
     ]
     return "\n".join([head, rule, *body])
@@ -77,9 +95,11 @@ def comparison_markdown(rows: list[dict], level: int = 1) -> str:
     best = best_values(rows)
     h, sub = "#" * level, "#" * (level + 1)
     return (
-        f"{h} Comparison\n\nMean ± SD across training seeds (n = number of seeds). Best value of each column in bold "
-        f"among the rows of the same skip probability (for mean glucose and GMI: closest to 108 mg/dL). "
-        f"Insulin columns are not ranked.\n\n"
+        f"{h} Comparison\n\nMean ± SD across training seeds (n = number of seeds), one row per scenario, "
+        f"algorithm and skip probability. Best value of each column in bold among the rows of the same scenario "
+        f"and skip probability (for mean glucose and GMI: closest to 108 mg/dL). Insulin columns are not ranked; "
+        f"hypo54_events counts level-2 hypoglycaemia events over a run's episodes, severe_hypo_episodes the "
+        f"episodes with any glucose below 54 mg/dL (– where the runs predate the count).\n\n"
         f"{sub} Source-study metrics (mean trace, first 14 episodes)\n\n{markdown_table(rows, STUDY_COLUMNS, best)}\n\n"
         f"{sub} Consensus metrics (per-episode means)\n\n{markdown_table(rows, CONSENSUS_COLUMNS, best)}\n"
     )
@@ -93,46 +113,79 @@ def _as_stored(value: object) -> float:
 
 def paired_markdown(rows: list[dict]) -> str:
     """The paired rows as a markdown table: difference [95 % CI] of each paired metric."""
-    head = "| algo | skip | n | " + " | ".join(f"Δ{m} [95 % CI]" for m in PAIRED_METRICS) + " |"
-    rule = "|" + "---|" * (3 + len(PAIRED_METRICS))
+    head = "| scenario | algo | skip | n | " + " | ".join(f"Δ{m} [95 % CI]" for m in PAIRED_METRICS) + " |"
+    rule = "|" + "---|" * (4 + len(PAIRED_METRICS))
     body = []
     for r in rows:
         cells = []
         for m in PAIRED_METRICS:
             d, lo, hi = (_as_stored(r[f"{m}_{p}"]) for p in ("diff", "ci_low", "ci_high"))
             cells.append("–" if math.isnan(d) else f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]")
-        body.append(f"| {md_escape(r['algo'])} | {_as_stored(r['skip_prob']):g} | {r['n_seeds']} | " + " | ".join(cells) + " |")
+        body.append(f"| {md_escape(r['scenario'])} | {md_escape(r['algo'])} | {_as_stored(r['skip_prob']):g} | "
+                    f"{r['n_seeds']} | " + " | ".join(cells) + " |")
     return "\n".join([head, rule, *body])
 
 
-def _panel_label(algo: str, skip: float, skips: set[float]) -> str:
-    return algo if len(skips) == 1 else f"{algo} (skip {skip:g})"
+def _panel_label(scenario: str, algo: str, skip: float, scenarios: set[str], skips: set[float]) -> str:
+    label = algo if len(skips) == 1 else f"{algo} (skip {skip:g})"
+    return label if len(scenarios) == 1 else f"{scenario}: {label}"
 
 
-def _glucose_panels(evaluations: list[EvaluationRun], order: list[str] | None) -> dict[str, np.ndarray]:
-    groups = group_evaluations(evaluations, order)
-    skips = {skip for _, skip in groups}
-    return {_panel_label(a, s, skips): np.concatenate([r.bg_episodes() for r in runs]) for (a, s), runs in groups.items()}
+def _glucose_panels(evaluations: list[EvaluationRun], order: list[str] | None,
+                    scenarios: list[str] | None) -> tuple[dict[str, np.ndarray], int | None]:
+    """The mean-BG and AGP panels, and their number of columns: one row per scenario when
+    the scenarios have as many panels each (at most 6), else the default grid."""
+    groups = group_evaluations(evaluations, order, scenarios)
+    names = {scenario for scenario, _, _ in groups}
+    skips = {skip for _, _, skip in groups}
+    panels = {_panel_label(c, a, s, names, skips): np.concatenate([r.bg_episodes() for r in runs])
+              for (c, a, s), runs in groups.items()}
+    per_scenario = {sum(1 for c, _, _ in groups if c == name) for name in names}
+    ncols = next(iter(per_scenario)) if len(names) > 1 and len(per_scenario) == 1 and max(per_scenario) <= 6 else None
+    return panels, ncols
 
 
-def _curves(trainings: list[TrainingRun], order: list[str] | None) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+def _training_order(trainings: list[TrainingRun], order: list[str] | None, scenarios: list[str] | None):
+    rank, srank = algorithm_rank(order), scenario_rank(scenarios)
+    return sorted(trainings, key=lambda r: (srank(r.scenario), rank(r.algo), r.seed))
+
+
+def _curves(trainings: list[TrainingRun], order: list[str] | None,
+            scenarios: list[str] | None = None) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """Learning curves by algorithm; by "scenario: algorithm" when the runs hold several scenarios."""
+    several = len({r.scenario for r in trainings}) > 1
     curves: dict[str, list] = defaultdict(list)
-    rank = algorithm_rank(order)
-    for run in sorted(trainings, key=lambda r: (rank(r.algo), r.seed)):
-        curves[run.algo].append((run.steps, run.returns))
+    for run in _training_order(trainings, order, scenarios):
+        curves[f"{run.scenario}: {run.algo}" if several else run.algo].append((run.steps, run.returns))
     return dict(curves)
 
 
+def _eval_curves(trainings: list[TrainingRun], order: list[str] | None,
+                 scenarios: list[str] | None = None) -> dict[str, dict[str, list]]:
+    """``scenario -> algorithm -> [(steps, tir, tbr70) per seed]`` of the runs with ``eval_curve.csv``;
+    the scenario is "" when every such run has the same one (a single column, no column title)."""
+    runs = [r for r in _training_order(trainings, order, scenarios) if r.eval_curve is not None]
+    several = len({r.scenario for r in runs}) > 1
+    panels: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for run in runs:
+        c = run.eval_curve
+        panels[run.scenario if several else ""][run.algo].append((c["step"], c["tir"], c["tbr70"]))
+    return {column: dict(algos) for column, algos in panels.items()}
+
+
 def build_report(
-    folders: list[Path], out: Path, *, overwrite: bool = False, title: str | None = None, order: list[str] | None = None
+    folders: list[Path], out: Path, *, overwrite: bool = False, title: str | None = None, order: list[str] | None = None,
+    scenarios: list[str] | None = None,
 ) -> dict[str, Path]:
     """Write the report of every run under ``folders`` into ``out``; returns the files written.
 
-    Rows and panels list ``basal`` first, then the algorithms in ``order`` (for an
-    experiment, its own order), then any others by name.
+    Rows and panels are grouped by scenario, in the order ``scenarios`` (for an experiment
+    with arms, its arms) and then by name; within a scenario they list ``basal`` first, then
+    the algorithms in ``order`` (for an experiment, its own order), then any others by name.
     """
     out = Path(out)
     check_report_dir(out, overwrite=overwrite)
+    previous = _previous_files(out)
     evaluations, trainings, left_out = scan_runs(folders)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -143,28 +196,67 @@ def build_report(
     written: dict[str, Path] = {}
     title = title or "apsim report"
 
-    rows = comparison_rows(evaluations, order) if evaluations else []
+    selection_runs = [e for e in evaluations if e.selection]
+    tested = [e for e in evaluations if not e.selection]
+    compared = tested or selection_runs
+    notes = distinguish_scenarios(compared) + distinguish_scenarios(trainings)
+    if tested and selection_runs:
+        distinguish_scenarios(selection_runs)
+        notes.append(f"{len(selection_runs)} of the evaluations are selection evaluations (the episodes of an "
+                     "experiment's selection seed): they choose the arm below and are not in the comparison")
+    elif selection_runs:
+        notes.append("the folders hold selection evaluations only (the episodes of an experiment's selection seed): "
+                     "the comparison below is of those")
+
+    rows = comparison_rows(compared, order, scenarios) if compared else []
     paired: list[dict] = []
     if rows:
         header = list(rows[0])
         written["comparison.csv"] = write_csv(out / "comparison.csv", header, [[r[h] for h in header] for r in rows])
         written["comparison.md"] = write_text(out / "comparison.md", comparison_markdown(rows))
-        paired = paired_rows(evaluations, order=order)
+        paired = paired_rows(compared, order=order, scenarios=scenarios)
         written["paired.csv"] = write_csv(out / "paired.csv", PAIRED_COLUMNS, [[r[h] for h in PAIRED_COLUMNS] for r in paired])
-        panels = _glucose_panels(evaluations, order)
-        written["mean_bg_grid.png"] = plots.plot_mean_bg_grid(out / "mean_bg_grid.png", panels, f"{title}: mean BG ± 1 SD")
-        written["agp.png"] = plots.plot_agp(out / "agp.png", panels, f"{title}: ambulatory glucose profile")
+        panels, ncols = _glucose_panels(compared, order, scenarios)
+        written["mean_bg_grid.png"] = plots.plot_mean_bg_grid(out / "mean_bg_grid.png", panels, f"{title}: mean BG ± 1 SD",
+                                                              ncols=ncols)
+        written["agp.png"] = plots.plot_agp(out / "agp.png", panels, f"{title}: ambulatory glucose profile", ncols=ncols)
     if trainings:
         written["learning_curves.png"] = plots.plot_learning_curves(
-            out / "learning_curves.png", _curves(trainings, order), f"{title}: training returns"
+            out / "learning_curves.png", _curves(trainings, order, scenarios), f"{title}: training returns"
         )
+        eval_panels = _eval_curves(trainings, order, scenarios)
+        if eval_panels:
+            written["eval_curves.png"] = plots.plot_eval_curves(
+                out / "eval_curves.png", eval_panels, f"{title}: greedy evaluation during training (mean over episodes)"
+            )
+    selection = None
+    if selection_runs:
+        selection = select_arm(selection_runs)
+        selection_left_out = [_relative(p, folders) for p in left_out if _under_selection(p)]
+        written.update(write_selection_files(out, *selection, selection_left_out))
     figures = [(name, caption) for name, caption in FIGURE_CAPTIONS if name in written]
     index = index_markdown(title, len(evaluations), len(trainings), rows, paired, figures,
-                           [_relative(p, folders) for p in left_out])
+                           [_relative(p, folders) for p in left_out], notes=notes, selection=selection)
     written["index.md"] = write_text(out / "index.md", index)
     written[REPORT_RECORD] = write_json(out / REPORT_RECORD,
                                         {"command": "report", "title": title, "files": sorted([*written, REPORT_RECORD])})
+    for name in previous - set(written):  # e.g. eval_curves.png of runs no longer reported
+        (out / name).unlink(missing_ok=True)
     return written
+
+
+def _previous_files(out: Path) -> set[str]:
+    """The files of :data:`REPORT_FILES` that the report already in ``out`` lists as its own."""
+    try:
+        files = read_json(out / REPORT_RECORD).get("files", [])
+    except (InputError, AttributeError):
+        return set()
+    return {name for name in files if isinstance(name, str) and name in REPORT_FILES} if isinstance(files, list) else set()
+
+
+def _under_selection(path: Path) -> bool:
+    """Whether the run directory ``path`` lies at ``.../selection/<arm>/<run>/``."""
+    return Path(path).resolve().parent.parent.name == SELECTION_FOLDER
 
 
 def check_report_dir(out: Path, *, overwrite: bool = False) -> None:
@@ -194,18 +286,29 @@ def _relative(path: Path, folders: list[Path]) -> str:
 
 def index_markdown(
     title: str, n_evaluations: int, n_trainings: int, rows: list[dict], paired: list[dict],
-    figures: list[tuple[str, str]], left_out: list[str] = (),
+    figures: list[tuple[str, str]], left_out: list[str] = (), *, notes: list[str] = (),
+    selection: tuple[list[dict], str | None] | None = None,
 ) -> str:
-    """index.md: the comparison tables, the paired table, the ``(file, caption)`` figures and
-    the runs left out because they did not finish."""
+    """index.md: notes on the runs' scenarios, the comparison tables, the paired table, the
+    arm selection (``(rows, winner)`` of :func:`~apsim.report.selection.select_arm`), the
+    ``(file, caption)`` figures and the runs left out because they did not finish."""
     parts = [f"# {md_escape(title)}", "", f"Built by apsim {__version__} from saved CSVs of {n_evaluations} evaluation(s) "
              f"and {n_trainings} training run(s).", ""]
+    if rows:
+        scenarios = list(dict.fromkeys(str(r["scenario"]) for r in rows))
+        if len(scenarios) > 1:
+            parts += [f"Scenarios (each on its own rows, never pooled): {', '.join(md_escape(c) for c in scenarios)}.", ""]
+    parts += [f"Note: {md_escape(n)}." for n in notes]
+    if notes:
+        parts.append("")
     if rows:
         parts += [comparison_markdown(rows, level=2), ""]
     if paired:
         parts += ["## Paired against basal", "",
                   "Mean per-episode difference (algorithm − basal, percentage points) on the same evaluation "
-                  "episodes, with a bootstrap 95 % CI.", "", paired_markdown(paired), ""]
+                  "episodes of the same scenario, with a bootstrap 95 % CI.", "", paired_markdown(paired), ""]
+    if selection is not None:
+        parts += [selection_markdown(*selection, level=2).rstrip("\n"), ""]
     for name, caption in figures:
         parts += [f"## {caption}", "", f"![{caption}]({name})", ""]
     if left_out:

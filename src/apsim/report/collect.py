@@ -1,8 +1,23 @@
-"""Finding and reading saved runs: evaluation and training directories under given folders."""
+"""Finding and reading saved runs: evaluation and training directories under given folders.
+
+Every run is read through :class:`~apsim.runs.rundir.RunDir` (its record, summary,
+episodes, learning curve and, when the training wrote one, ``eval_curve.csv``). Each run
+carries the name of its scenario (``scenario.name`` of its record; for an experiment with
+arms, the arm). Runs that share a scenario name but were recorded with different scenario
+settings (other than the bolus-skip probability, which the report shows as its own column)
+are told apart by :func:`distinguish_scenarios` as ``NAME#1``, ``NAME#2``, ... so that a
+report never pools them.
+
+An evaluation directory at ``.../selection/<arm>/<run>/`` whose arm is its scenario's name
+is a *selection* evaluation (the runs an experiment with arms evaluates on its selection
+seed, see :mod:`apsim.report.selection`); :attr:`EvaluationRun.selection` marks it.
+"""
 
 from __future__ import annotations
 
 import csv
+import json
+from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +41,14 @@ class EvaluationRun:
     summary: dict[str, float]
     episodes: dict[str, np.ndarray]
     minutes: int = 0
+    scenario: str = ""
+    """The scenario's label in a report: its name, or ``NAME#k`` (see :func:`distinguish_scenarios`)."""
+    scenario_name: str = ""
+    """``name`` of the recorded scenario (for an experiment with arms, the arm)."""
+    scenario_settings: str = ""
+    """The recorded scenario (validated, without its name and skip probability) as canonical JSON."""
+    selection: bool = False
+    """Whether the run is a selection evaluation (``.../selection/<arm>/<run>/``)."""
 
     def bg_episodes(self) -> np.ndarray:
         """Plasma glucose [mg/dL] per episode and minute, (episodes, minutes), from bg.csv.
@@ -63,6 +86,13 @@ class TrainingRun:
     seed: int
     steps: np.ndarray
     returns: np.ndarray
+    scenario: str = ""
+    """The scenario's label in a report, as :attr:`EvaluationRun.scenario`."""
+    scenario_name: str = ""
+    scenario_settings: str = ""
+    eval_curve: dict[str, np.ndarray] | None = None
+    """The columns of ``eval_curve.csv`` (``step``, ``episode``, ``tir``, ``tbr70``,
+    ``hypo54_events``, one row per evaluation step and episode), or None for a run without one."""
 
 
 def _numeric_table(path: Path, required: tuple[str, ...] = ()) -> tuple[list[str], list[list[str]]]:
@@ -108,10 +138,7 @@ def read_evaluation(path: Path, record: EvaluationRecord | None = None) -> Evalu
     ep_header, ep_rows = _numeric_table(episodes_path, ("episode",))
     if len(ep_rows) != record.episodes:
         raise InputError(f"{episodes_path}: {len(ep_rows)} rows, but its run has {record.episodes} episodes")
-    try:
-        minutes = Scenario.model_validate(record.scenario).duration_min
-    except ValueError:
-        raise InputError(f"{run / RunDir.CONFIG}: the recorded scenario is not valid") from None
+    scenario = _recorded_scenario(run, record.scenario)
     return EvaluationRun(
         path=path,
         algo=raw["algo"],
@@ -120,7 +147,11 @@ def read_evaluation(path: Path, record: EvaluationRecord | None = None) -> Evalu
         eval_seed=record.seed,
         summary=summary,
         episodes=_numeric_columns(episodes_path, ep_header, ep_rows),
-        minutes=minutes,
+        minutes=scenario.duration_min,
+        scenario=scenario.name,
+        scenario_name=scenario.name,
+        scenario_settings=_settings(scenario),
+        selection=is_selection_dir(path, scenario.name),
     )
 
 
@@ -131,7 +162,90 @@ def read_training(path: Path, record: TrainingRecord | None = None) -> TrainingR
     if record.episodes is not None and len(curve["step"]) != record.episodes:
         raise InputError(f"{run / RunDir.CURVE}: {len(curve['step'])} rows, but its run finished "
                          f"{record.episodes} episodes")
-    return TrainingRun(path, record.algo, record.seed, np.asarray(curve["step"]), np.asarray(curve["return"]))
+    scenario = _recorded_scenario(run, record.scenario)
+    return TrainingRun(path, record.algo, record.seed, np.asarray(curve["step"]), np.asarray(curve["return"]),
+                       scenario=scenario.name, scenario_name=scenario.name, scenario_settings=_settings(scenario),
+                       eval_curve=_eval_curve(run))
+
+
+def _recorded_scenario(run: RunDir, data: dict) -> Scenario:
+    try:
+        return Scenario.model_validate(data)
+    except ValueError:
+        raise InputError(f"{run / RunDir.CONFIG}: the recorded scenario is not valid") from None
+
+
+def _settings(scenario: Scenario) -> str:
+    """The scenario without its name and bolus-skip probability, as canonical JSON: two runs
+    with equal settings ran the same scenario, whatever skip probability each was given."""
+    data = scenario.model_dump(mode="json")
+    data.pop("name", None)
+    data.get("bolus", {}).pop("skip_prob", None)
+    return json.dumps(data, sort_keys=True)
+
+
+def _eval_curve(run: RunDir) -> dict[str, np.ndarray] | None:
+    """``eval_curve.csv`` as float columns, or None when the run has none (apsim 0.1)."""
+    path = run / RunDir.EVAL_CURVE
+    try:
+        columns = run.read_eval_curve()
+    except (OSError, UnicodeDecodeError, csv.Error):
+        raise InputError(f"{path}: unreadable") from None
+    except StopIteration:
+        raise InputError(f"{path}: empty") from None
+    if columns is None:
+        return None
+    try:
+        return {name: np.array([float(v) for v in values]) for name, values in columns.items()}
+    except (ValueError, IndexError):
+        raise InputError(f"{path}: a row is short or not numeric") from None
+
+
+SELECTION_FOLDER = "selection"
+"""The folder of an experiment's selection evaluations: ``OUT/selection/<arm>/<run>/``."""
+
+
+def is_selection_dir(path: Path, scenario: str) -> bool:
+    """Whether the run at ``path`` lies at ``.../selection/<scenario>/<run>/``."""
+    parent = Path(path).resolve().parent
+    return parent.name == scenario and parent.parent.name == SELECTION_FOLDER
+
+
+def _flatten(data: object, prefix: str = "") -> dict[str, object]:
+    if isinstance(data, dict):
+        flat: dict[str, object] = {}
+        for key, value in data.items():
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        return flat
+    return {prefix[:-1]: data}
+
+
+def distinguish_scenarios(runs: list) -> list[str]:
+    """Label runs that share a scenario name but differ in its settings ``NAME#1``, ``NAME#2``, ...
+
+    ``runs`` are :class:`EvaluationRun` or :class:`TrainingRun` objects (taken as one set);
+    their ``scenario`` is set to the label, numbered in the order the settings first
+    appear. Returns one readable line per relabelled name: which settings differ.
+    """
+    variants: dict[str, list[str]] = defaultdict(list)
+    for run in runs:
+        run.scenario = run.scenario_name
+        if run.scenario_settings not in variants[run.scenario_name]:
+            variants[run.scenario_name].append(run.scenario_settings)
+    notes = []
+    for name, settings in variants.items():
+        if len(settings) < 2:
+            continue
+        flats = [_flatten(json.loads(s)) for s in settings]
+        keys = sorted({k for flat in flats for k in flat if len({json.dumps(f.get(k)) for f in flats}) > 1})
+        shown = ", ".join(keys[:6]) + (", ..." if len(keys) > 6 else "")
+        labels = ", ".join(f"{name}#{k + 1}" for k in range(len(settings)))
+        notes.append(f"scenario {name!r} was recorded with {len(settings)} different settings (differing in "
+                     f"{shown}); its runs are shown apart as {labels}")
+        for run in runs:
+            if run.scenario_name == name:
+                run.scenario = f"{name}#{settings.index(run.scenario_settings) + 1}"
+    return notes
 
 
 def _records(folders: list[Path]):
@@ -162,6 +276,8 @@ def scan_runs(folders: list[Path]) -> tuple[list[EvaluationRun], list[TrainingRu
             trainings.append(read_training(path, record))
     if not evaluations and not trainings:
         raise InputError(f"no evaluation or training runs found under {', '.join(str(f) for f in folders)}")
+    distinguish_scenarios(evaluations)
+    distinguish_scenarios(trainings)
     return evaluations, trainings, incomplete
 
 

@@ -1,4 +1,11 @@
-"""The comparison table (mean ± SD across seeds) and the paired comparison against basal."""
+"""The comparison table (mean ± SD across seeds) and the paired comparison against basal.
+
+Rows are grouped by scenario first (for an experiment with arms, the arm; see
+:attr:`~apsim.report.collect.EvaluationRun.scenario`), so runs of different scenarios are
+never pooled. Within a scenario: every ``basal`` row first, then by skip probability and
+algorithm order. Best values are marked, and algorithms paired against ``basal``, within
+one scenario and skip probability: the same patients facing the same meals.
+"""
 
 from __future__ import annotations
 
@@ -28,8 +35,11 @@ _TARGETS = {"mu": TARGET_MGDL, "mean_bg_mean": TARGET_MGDL, "gmi_mean": 3.31 + 0
 
 PAIRED_METRICS = ("tir", "tbr70", "tar180")
 #: The columns of a :func:`paired_rows` row, in the order paired.csv writes them.
-PAIRED_COLUMNS = ("algo", "skip_prob", "n_seeds", "n_episodes",
+PAIRED_COLUMNS = ("scenario", "algo", "skip_prob", "n_seeds", "n_episodes",
                   *(f"{m}_{part}" for m in PAIRED_METRICS for part in ("diff", "ci_low", "ci_high")))
+
+GroupKey = tuple[str, str, float]
+"""(scenario, algorithm, skip probability)."""
 
 
 def algorithm_rank(order: list[str] | None = None):
@@ -38,25 +48,36 @@ def algorithm_rank(order: list[str] | None = None):
     return lambda name: (name != BASELINE, position.get(name, len(position)), name)
 
 
+def scenario_rank(order: list[str] | None = None):
+    """A sort key for scenario labels: ``order`` (if given), then by name."""
+    position = {name: i for i, name in enumerate(order or [])}
+    return lambda name: (position.get(name, len(position)), name)
+
+
 def group_evaluations(
-    evaluations: list[EvaluationRun], order: list[str] | None = None
-) -> dict[tuple[str, float], list[EvaluationRun]]:
-    """Evaluations grouped by (algorithm, skip probability): every ``basal`` row first, then
-    by skip probability and :func:`algorithm_rank`."""
-    groups: dict[tuple[str, float], list[EvaluationRun]] = defaultdict(list)
+    evaluations: list[EvaluationRun], order: list[str] | None = None, scenarios: list[str] | None = None
+) -> dict[GroupKey, list[EvaluationRun]]:
+    """Evaluations grouped by (scenario, algorithm, skip probability): by scenario
+    (:func:`scenario_rank`), then within a scenario every ``basal`` row first, then by skip
+    probability and :func:`algorithm_rank`."""
+    groups: dict[GroupKey, list[EvaluationRun]] = defaultdict(list)
     for run in evaluations:
-        groups[(run.algo, run.skip_prob)].append(run)
-    rank = algorithm_rank(order)
-    order = sorted(groups, key=lambda key: (key[0] != BASELINE, key[1], rank(key[0])))
-    return {key: sorted(groups[key], key=lambda r: (r.train_seed or 0)) for key in order}
+        groups[(run.scenario, run.algo, run.skip_prob)].append(run)
+    rank, srank = algorithm_rank(order), scenario_rank(scenarios)
+    keys = sorted(groups, key=lambda key: (srank(key[0]), key[1] != BASELINE, key[2], rank(key[1])))
+    return {key: sorted(groups[key], key=lambda r: (r.train_seed or 0)) for key in keys}
 
 
-def comparison_rows(evaluations: list[EvaluationRun], order: list[str] | None = None) -> list[dict[str, object]]:
-    """One row per (algorithm, skip probability): every summary metric's mean and SD across
-    seeds (ddof 1; NaN with a single seed) and the number of seeds."""
+def comparison_rows(
+    evaluations: list[EvaluationRun], order: list[str] | None = None, scenarios: list[str] | None = None
+) -> list[dict[str, object]]:
+    """One row per (scenario, algorithm, skip probability): every summary metric's mean and
+    SD across seeds (ddof 1; NaN with a single seed) and the number of seeds. A metric that
+    a run's summary.csv lacks (e.g. ``hypo54_events`` before apsim 0.2) counts as missing:
+    NaN when no run of the row has it."""
     rows = []
-    for (algo, skip), runs in group_evaluations(evaluations, order).items():
-        row: dict[str, object] = {"algo": algo, "skip_prob": skip, "n_seeds": len(runs)}
+    for (scenario, algo, skip), runs in group_evaluations(evaluations, order, scenarios).items():
+        row: dict[str, object] = {"scenario": scenario, "algo": algo, "skip_prob": skip, "n_seeds": len(runs)}
         for name in SUMMARY_COLUMNS:
             values = np.array([r.summary[name] for r in runs if name in r.summary])
             row[name] = float(values.mean()) if values.size else math.nan
@@ -65,20 +86,21 @@ def comparison_rows(evaluations: list[EvaluationRun], order: list[str] | None = 
     return rows
 
 
-def best_values(rows: list[dict[str, object]]) -> dict[tuple[float, str], float]:
-    """For each skip probability and each metric with a direction, the best mean among the
-    rows of that skip probability (rows at another skip probability face other meals)."""
+def best_values(rows: list[dict[str, object]]) -> dict[tuple[str, float, str], float]:
+    """For each (scenario, skip probability) and each metric with a direction, the best mean
+    among the rows of that scenario and skip probability (rows of another scenario or skip
+    probability face other conditions)."""
     best = {}
-    for skip in sorted({float(r["skip_prob"]) for r in rows}):
-        group = [r for r in rows if float(r["skip_prob"]) == skip]
+    for scenario, skip in sorted({(str(r["scenario"]), float(r["skip_prob"])) for r in rows}):
+        group = [r for r in rows if r["scenario"] == scenario and float(r["skip_prob"]) == skip]
         for name, direction in _DIRECTION.items():
             values = [float(r[name]) for r in group if not math.isnan(float(r[name]))]
             if direction is None or not values:
                 continue
             if direction == "target":
-                best[(skip, name)] = min(values, key=lambda v: abs(v - _TARGETS[name]))
+                best[(scenario, skip, name)] = min(values, key=lambda v: abs(v - _TARGETS[name]))
             else:
-                best[(skip, name)] = max(values) if direction == 1 else min(values)
+                best[(scenario, skip, name)] = max(values) if direction == 1 else min(values)
     return best
 
 
@@ -92,25 +114,28 @@ def bootstrap_ci(values: np.ndarray, rng: np.random.Generator, resamples: int = 
     return float(low), float(high)
 
 
-def paired_rows(evaluations: list[EvaluationRun], seed: int = 0, order: list[str] | None = None) -> list[dict[str, object]]:
-    """Each algorithm against ``basal`` on the same evaluation episodes.
+def paired_rows(
+    evaluations: list[EvaluationRun], seed: int = 0, order: list[str] | None = None, scenarios: list[str] | None = None
+) -> list[dict[str, object]]:
+    """Each algorithm against ``basal`` of the same scenario on the same evaluation episodes.
 
     Episodes are paired by their seed (evaluation seed s and episode k). For each episode the
     difference algorithm − basal is averaged over the algorithm's training seeds, then the
     mean over episodes gets a percentile bootstrap 95 % CI (resampling episodes, 10,000
-    resamples, seeded).
+    resamples, seeded). A scenario (arm) without a ``basal`` evaluation at that skip
+    probability has no paired row.
     """
-    groups = group_evaluations(evaluations, order)
+    groups = group_evaluations(evaluations, order, scenarios)
     rows = []
     rng = np.random.default_rng(seed)
-    for (algo, skip), runs in groups.items():
+    for (scenario, algo, skip), runs in groups.items():
         if algo == BASELINE:
             continue
-        base = [r for r in groups.get((BASELINE, skip), [])]
+        base = groups.get((scenario, BASELINE, skip), [])
         if not base:
             continue
         reference = base[0]
-        row: dict[str, object] = {"algo": algo, "skip_prob": skip, "n_seeds": len(runs)}
+        row: dict[str, object] = {"scenario": scenario, "algo": algo, "skip_prob": skip, "n_seeds": len(runs)}
         comparable = [r for r in runs if r.eval_seed == reference.eval_seed]
         n = min(min(len(r.episodes["episode"]) for r in comparable), len(reference.episodes["episode"])) if comparable else 0
         row["n_episodes"] = n

@@ -53,7 +53,8 @@ class EvaluationResult:
     def episode_metrics(self) -> dict[str, np.ndarray]:
         """One value per episode of every consensus metric (:func:`apsim.metrics.episode_metrics`)."""
         t = self.trajectory
-        return metrics.episode_metrics(t["bg_mgdl"], t["basal_mU_min"], t["bolus_mU"])
+        glucose = t["cgm_mgdl"] if self.scenario.sensor.metrics_on == "cgm" else t["bg_mgdl"]  # SPEC §2
+        return metrics.episode_metrics(glucose, t["basal_mU_min"], t["bolus_mU"])
 
     def summary(self, algo: str) -> dict[str, object]:
         """The ``summary.csv`` row (SPEC §6-§7)."""
@@ -64,22 +65,25 @@ class EvaluationResult:
             "episodes": self.episodes,
             "skip_prob": self.scenario.bolus.skip_prob,
         }
-        row.update(metrics.summary(t["bg_mgdl"], t["basal_mU_min"], t["bolus_mU"]))
+        glucose = t["cgm_mgdl"] if self.scenario.sensor.metrics_on == "cgm" else t["bg_mgdl"]  # SPEC §2
+        row.update(metrics.summary(glucose, t["basal_mU_min"], t["bolus_mU"]))
         return row
 
 
 def evaluate_policy(policy: Policy, scenario: Scenario, episodes: int = 100, seed: int = 1000,
-                    rewards: RewardRegistry | None = None) -> EvaluationResult:
+                    rewards: RewardRegistry | None = None,
+                    rngs: list[np.random.Generator] | None = None) -> EvaluationResult:
     """Run ``episodes`` full episodes of ``scenario`` under ``policy`` in one batch.
 
     ``rewards`` is the registry the scenario's reward is looked up in (the built-ins if None).
+    ``rngs`` replaces the episodes' generators (default: episode k of ``seed``).
     """
     if episodes < 1:
         raise InputError("--episodes: must be at least 1")
     check_memory(evaluation_memory(scenario, episodes), f"evaluating {episodes} episodes")
     core = EnvCore(scenario, episodes, mode="eval", action_mode="rate", rewards=rewards, record=True)
     everyone = np.arange(episodes)
-    core.reset(everyone, evaluation_rngs(seed, episodes))
+    core.reset(everyone, evaluation_rngs(seed, episodes) if rngs is None else rngs)
     policy.reset(Patients(b_star=core.b_star.copy(), params=core.loop.sim.params, scenario=core.scenario))
     returns = np.zeros(episodes)
     for _ in range(core.loop.n_steps):
@@ -120,7 +124,7 @@ def write_episodes_csv(path: Path, result: EvaluationResult) -> Path:
     per_episode = result.episode_metrics()
     header = ["episode", "seed", "return", *per_episode]
     rows = [
-        [k, result.seed, float(result.returns[k]), *(float(v[k]) for v in per_episode.values())]
+        [k, result.seed, float(result.returns[k]), *(v[k].item() for v in per_episode.values())]
         for k in range(result.episodes)
     ]
     return write_csv(path, header, rows)

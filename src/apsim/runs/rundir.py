@@ -36,11 +36,16 @@ from apsim.artifacts.checkpoint import load_checkpoint, save_checkpoint
 from apsim.artifacts.io import read_csv, write_csv, write_json
 from apsim.errors import InputError, validation_problems
 from apsim.inputs import read_json
-from apsim.policy.contract import CURVE_COLUMNS
+from apsim.policy.contract import CURVE_COLUMNS, EVAL_CURVE_COLUMNS
+from apsim.scenario.migration import migrate_pre_0_2
+from apsim.scenario.models import Scenario
 
-RECORD_VERSION = 2
-"""Version of the ``config.json`` schema. 1 (apsim 0.1) had no version field and kept the
-training time in the record; it is migrated on reading."""
+RECORD_VERSION = 3
+"""Version of the ``config.json`` schema, migrated on reading. 1 (apsim 0.1) had no version
+field and kept the training time in the record; 1 and 2 hold scenarios without apsim 0.2's
+keys (model variant, observation extras, termination modes, ...), which are filled with
+0.1's behaviour (:func:`apsim.scenario.migration.migrate_pre_0_2`); 3 adds the evaluation
+curve's settings to training records."""
 
 CHECKPOINT_FORMAT = 1
 _CORE_PACKAGES = ("apsim", "numpy", "scipy", "numba", "torch", "gymnasium", "pydantic", "pluggy")
@@ -73,7 +78,7 @@ class TrainingRecord(_Record):
 
     _IDENTITY = ("algo", "algo_config", "seed", "steps", "scenario")
 
-    record_version: Literal[2] = RECORD_VERSION
+    record_version: Literal[3] = RECORD_VERSION
     command: Literal["train"] = "train"
     algo: str
     algo_package: str
@@ -85,6 +90,8 @@ class TrainingRecord(_Record):
     versions: dict[str, str]
     status: Literal["running", "complete"] = "running"
     episodes: Annotated[int, Field(ge=0)] | None = None
+    eval_every: Annotated[int, Field(ge=1)] | None = None
+    eval_episodes: Annotated[int, Field(ge=1)] = 5
 
 
 class EvaluationRecord(_Record):
@@ -92,7 +99,7 @@ class EvaluationRecord(_Record):
 
     _IDENTITY = ("algo", "algo_config", "train_seed", "episodes", "seed", "skip_prob", "scenario")
 
-    record_version: Literal[2] = RECORD_VERSION
+    record_version: Literal[3] = RECORD_VERSION
     command: Literal["evaluate"] = "evaluate"
     algo: str
     algo_config: dict[str, Any]
@@ -114,8 +121,21 @@ def _migrate(data: dict[str, Any]) -> dict[str, Any]:
     version_ = data.get("record_version", 1)
     if version_ == 1:
         data = {k: v for k, v in data.items() if k != "train_seconds"}
-        data["record_version"] = RECORD_VERSION
+        version_ = 2
+    if version_ == 2:
+        data = dict(data, record_version=RECORD_VERSION)
+        if isinstance(data.get("scenario"), dict):
+            data["scenario"] = _normalised_scenario(migrate_pre_0_2(data["scenario"]))
     return data
+
+
+def _normalised_scenario(scenario: dict[str, Any]) -> dict[str, Any]:
+    """The scenario as today's schema dumps it (so identities compare), or as it is if invalid
+    (its record then differs from anything asked for, and is reported as another run)."""
+    try:
+        return Scenario.model_validate(scenario).model_dump(mode="json")
+    except ValidationError:
+        return scenario
 
 
 def parse_record(data: Any, where: str) -> Record:
@@ -125,7 +145,7 @@ def parse_record(data: Any, where: str) -> Record:
     data = _migrate(data)
     if data.get("record_version") != RECORD_VERSION:
         raise InputError(f"{where}: record version {data.get('record_version')!r} is not one this apsim reads "
-                         f"(it reads 1 and {RECORD_VERSION})")
+                         f"(it reads 1 to {RECORD_VERSION})")
     model = TrainingRecord if data["command"] == "train" else EvaluationRecord
     try:
         return model.model_validate(data)
@@ -145,6 +165,7 @@ class RunDir:
     GROUP_MARKER = "checkpoint.group.json"
     CURVE = "learning_curve.csv"
     CURVE_FIGURE = "learning_curve.png"
+    EVAL_CURVE = "eval_curve.csv"
     BG = "bg.csv"
     EPISODES = "episodes.csv"
     SUMMARY = "summary.csv"
@@ -187,7 +208,7 @@ class RunDir:
     def clear(self) -> None:
         """Delete every file of a run that this type knows (and nothing else)."""
         for name in {*self.TRAINING_FILES, *self.EVALUATION_FILES, self.TIMING, self.CHECKPOINT,
-                     self.PREVIOUS_CHECKPOINT, self.GROUP_MARKER}:
+                     self.PREVIOUS_CHECKPOINT, self.GROUP_MARKER, self.EVAL_CURVE}:
             (self.path / name).unlink(missing_ok=True)
 
     def remove_stale_temporaries(self) -> None:
@@ -315,9 +336,26 @@ class RunDir:
             raise InputError(f"{path}: a row is short or not numeric") from None
         return {c: [v[k] for v in values] for k, c in enumerate(CURVE_COLUMNS)}
 
+    def write_eval_curve(self, rows: Sequence[Sequence[Any]]) -> None:
+        """``eval_curve.csv``: the greedy evaluations during training (:mod:`apsim.runs.eval_curve`)."""
+        write_csv(self.path / self.EVAL_CURVE, EVAL_CURVE_COLUMNS, rows)
+
+    def read_eval_curve(self) -> dict[str, list[float]] | None:
+        """The columns of ``eval_curve.csv``, or None for a run without one (apsim 0.1)."""
+        path = self.path / self.EVAL_CURVE
+        if not path.is_file():
+            return None
+        header, values = read_csv(path)
+        missing = [c for c in EVAL_CURVE_COLUMNS if c not in header]
+        if missing:
+            raise InputError(f"{path}: missing column(s) {', '.join(missing)}")
+        index = [header.index(c) for c in EVAL_CURVE_COLUMNS]
+        return {c: [row[i] for row in values] for c, i in zip(EVAL_CURVE_COLUMNS, index, strict=True)}
+
     # ----------------------------------------------------------------- checkpoint
-    def save_checkpoint(self, policy_state: dict[str, Any], curve: Sequence[Sequence[Any]], sequence: int = 0) -> None:
-        """The policy's resumable state and the learning curve so far, atomically.
+    def save_checkpoint(self, policy_state: dict[str, Any], curve: Sequence[Sequence[Any]], sequence: int = 0,
+                        eval_curve: Sequence[Sequence[Any]] = ()) -> None:
+        """The policy's resumable state, the learning curve and the evaluation curve so far, atomically.
 
         ``sequence`` numbers the checkpoints of a run (1, 2, ...). The one before is kept as
         ``checkpoint.prev.pt`` until the next is complete, so that a group whose members
@@ -327,14 +365,15 @@ class RunDir:
         if current.exists():
             os.replace(current, self.path / self.PREVIOUS_CHECKPOINT)
         save_checkpoint(current, {"format": CHECKPOINT_FORMAT, "sequence": sequence, "policy": policy_state,
-                                  "curve": [list(r) for r in curve]})
+                                  "curve": [list(r) for r in curve], "eval_curve": [list(r) for r in eval_curve]})
 
     def mark_group_checkpoint(self, sequence: int, seeds: Sequence[int]) -> None:
         """Record that checkpoint ``sequence`` of every member of the group is written."""
         write_json(self.path / self.GROUP_MARKER, {"sequence": sequence, "seeds": list(seeds)})
 
-    def load_checkpoint(self) -> tuple[dict[str, Any], list[list[Any]], int] | None:
-        """(policy state, learning curve, sequence) of the last checkpoint, or None if none.
+    def load_checkpoint(self, with_eval_curve: bool = False) -> tuple | None:
+        """(policy state, learning curve, sequence) of the last checkpoint, or None if none;
+        with ``with_eval_curve``, the evaluation curve's rows follow (empty before apsim 0.2).
 
         When the run trained in a group, the checkpoint is the one the group's marker names
         (the current or the previous file), so every member resumes from the same point.
@@ -350,22 +389,26 @@ class RunDir:
             if wanted == 0:
                 return None  # the group stopped before its first complete checkpoint
         if wanted is None:
-            return self._read_checkpoint(current) if current.exists() else None
+            saved = self._read_checkpoint(current) if current.exists() else None
+            return None if saved is None else (saved if with_eval_curve else saved[:3])
         for path in (current, self.path / self.PREVIOUS_CHECKPOINT):
             if path.exists() and (saved := self._read_checkpoint(path))[2] == wanted:
-                return saved
+                return saved if with_eval_curve else saved[:3]
         raise InputError(f"{self.path}: no checkpoint matches its group's last complete checkpoint ({wanted}); "
                          "start the run again without --resume")
 
-    def _read_checkpoint(self, path: Path) -> tuple[dict[str, Any], list[list[Any]], int]:
+    def _read_checkpoint(self, path: Path) -> tuple[dict[str, Any], list[list[Any]], int, list[list[Any]]]:
         saved = load_checkpoint(path)
         curve = saved.get("curve")
+        eval_curve = saved.get("eval_curve", [])
         sequence = saved.get("sequence", 0)
         if saved.get("format") != CHECKPOINT_FORMAT or not isinstance(saved.get("policy"), dict) \
                 or not isinstance(sequence, int) or not isinstance(curve, list) \
-                or not all(isinstance(r, (list, tuple)) and len(r) == 4 for r in curve):
+                or not all(isinstance(r, (list, tuple)) and len(r) == 4 for r in curve) \
+                or not isinstance(eval_curve, list) \
+                or not all(isinstance(r, (list, tuple)) and len(r) == 5 for r in eval_curve):
             raise InputError(f"{path}: not an apsim training checkpoint")
-        return saved["policy"], [list(row) for row in curve], sequence
+        return saved["policy"], [list(row) for row in curve], sequence, [list(row) for row in eval_curve]
 
     def remove_checkpoint(self) -> None:
         for name in (self.CHECKPOINT, self.PREVIOUS_CHECKPOINT, self.GROUP_MARKER):

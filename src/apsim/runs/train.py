@@ -27,6 +27,7 @@ from apsim.envs.rewards import RewardRegistry
 from apsim.envs.vector import T1DVectorEnv
 from apsim.errors import InputError
 from apsim.policy import AlgorithmSpec, GroupTrainingSession, TrainablePolicy, TrainingSession, group_learner
+from apsim.runs.eval_curve import EVAL_EPISODES, EVAL_EVERY, eval_curve_rows
 from apsim.runs.rundir import RunDir, TrainingRecord, package_versions
 from apsim.scenario.models import Scenario
 
@@ -47,9 +48,12 @@ class TrainingOutcome:
 
 
 def training_record(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, *, steps: int, seed: int,
-                    checkpoint_every: int | None, plugin_versions: dict[str, str] | None = None) -> TrainingRecord:
+                    checkpoint_every: int | None, plugin_versions: dict[str, str] | None = None,
+                    eval_every: int | None = EVAL_EVERY) -> TrainingRecord:
     """The record a training of ``spec`` with these settings writes (status ``running``)."""
     return TrainingRecord(
+        eval_every=eval_every,
+        eval_episodes=EVAL_EPISODES,
         algo=spec.name,
         algo_package=spec.package,
         algo_config=config.model_dump(mode="json"),
@@ -64,11 +68,11 @@ def training_record(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, 
 def train_run(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, *, steps: int, seed: int, out: Path,
               resume: bool = False, overwrite: bool = False, checkpoint_every: int | None = CHECKPOINT_EVERY,
               plugin_versions: dict[str, str] | None = None, progress: ProgressFn | None = None,
-              rewards: RewardRegistry | None = None) -> TrainingOutcome:
+              rewards: RewardRegistry | None = None, eval_every: int | None = EVAL_EVERY) -> TrainingOutcome:
     """Train one seed of ``spec``'s algorithm into ``out`` (a group of one; see :func:`train_group`)."""
     [outcome] = train_group(spec, config, scenario, steps=steps, seeds=[seed], outs=[out], resume=resume,
                             overwrite=overwrite, checkpoint_every=checkpoint_every, plugin_versions=plugin_versions,
-                            progress=progress, rewards=rewards)
+                            progress=progress, rewards=rewards, eval_every=eval_every)
     return outcome
 
 
@@ -86,8 +90,12 @@ def train_group(
     plugin_versions: dict[str, str] | None = None,
     progress: ProgressFn | None = None,
     rewards: RewardRegistry | None = None,
+    eval_every: int | None = EVAL_EVERY,
 ) -> list[TrainingOutcome]:
     """Train ``spec``'s algorithm once per seed, seed ``seeds[i]`` into ``outs[i]``.
+
+    Every ``eval_every`` env steps (None: never) each member is evaluated greedily on the
+    fixed episodes of :mod:`apsim.runs.eval_curve`, into its ``eval_curve.csv``.
 
     With ``resume``, every ``outs[i]`` must hold an interrupted training of the same algorithm,
     config, seed, budget and scenario; each continues from the group's last complete
@@ -103,8 +111,10 @@ def train_group(
     if len(set(seeds)) != len(seeds):
         raise InputError(f"--seeds: each seed once, got {', '.join(map(str, seeds))}")
     runs = [RunDir(out) for out in outs]
+    if eval_every is not None and eval_every < 1:
+        raise InputError("--eval-every: must be at least 1 (or off)")
     records = [training_record(spec, config, scenario, steps=steps, seed=seed, checkpoint_every=checkpoint_every,
-                               plugin_versions=plugin_versions) for seed in seeds]
+                               plugin_versions=plugin_versions, eval_every=eval_every) for seed in seeds]
     if resume:
         for run, record in zip(runs, records, strict=True):
             run.check_resumable(record)
@@ -122,13 +132,14 @@ def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, ru
                   records: list[TrainingRecord], *, resume: bool, progress: ProgressFn | None,
                   rewards: RewardRegistry | None) -> list[TrainingOutcome]:
     curves: list[list[list]] = [[] for _ in runs]
+    eval_curves: list[list[list]] = [[] for _ in runs]
     resume_states: list[dict | None] = [None] * len(runs)
     sequence = 0
     if resume:
-        saved = [run.load_checkpoint() for run in runs]
+        saved = [run.load_checkpoint(with_eval_curve=True) for run in runs]
         for i, one in enumerate(saved):
             if one is not None:
-                resume_states[i], curves[i], sequence = one
+                resume_states[i], curves[i], sequence, eval_curves[i] = one
     for run, record in zip(runs, records, strict=True):
         run.write_record(record)
 
@@ -140,20 +151,20 @@ def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, ru
 
     def save_member(i: int, state: dict) -> None:
         counter["sequence"] += 1
-        runs[i].save_checkpoint(state, curves[i], counter["sequence"])
+        runs[i].save_checkpoint(state, curves[i], counter["sequence"], eval_curves[i])
         runs[i].write_curve(curves[i])
         runs[i].mark_group_checkpoint(counter["sequence"], [seeds[i]])
 
     def save_all(states: list[dict]) -> None:
         counter["sequence"] += 1
-        for run, state, curve in zip(runs, states, curves, strict=True):
-            run.save_checkpoint(state, curve, counter["sequence"])
+        for run, state, curve, eval_curve in zip(runs, states, curves, eval_curves, strict=True):
+            run.save_checkpoint(state, curve, counter["sequence"], eval_curve)
             run.write_curve(curve)
         for run in runs:  # only once every member's checkpoint is on disk
             run.mark_group_checkpoint(counter["sequence"], seeds)
 
     sessions = [
-        _session(scenario, record, curves[i], resume_states[i], rewards,
+        _session(scenario, record, curves[i], eval_curves[i], resume_states[i], rewards,
                  save=(lambda state, i=i: save_member(i, state)),
                  progress=(progress if i == 0 else None))
         for i, record in enumerate(records)
@@ -169,9 +180,12 @@ def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, ru
     seconds = time.perf_counter() - started
 
     outcomes = []
-    for run, record, policy, curve, start in zip(runs, records, policies, curves, resumed_from, strict=True):
+    for run, record, policy, curve, eval_curve, start in zip(runs, records, policies, curves, eval_curves,
+                                                             resumed_from, strict=True):
         policy.save(run / RunDir.MODEL)
         run.write_curve(curve)
+        if record.eval_every is not None:
+            run.write_eval_curve(eval_curve)
         _plot_curve(run, spec.name, scenario, curve)
         run.write_timing(train_seconds=seconds, group_size=len(runs))
         run.write_record(record.model_copy(update={"status": "complete", "episodes": len(curve)}))
@@ -180,11 +194,16 @@ def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, ru
     return outcomes
 
 
-def _session(scenario: Scenario, record: TrainingRecord, curve: list[list], resume_state: dict | None,
-             rewards: RewardRegistry | None, *, save: Callable[[dict], None],
+def _session(scenario: Scenario, record: TrainingRecord, curve: list[list], eval_curve: list[list],
+             resume_state: dict | None, rewards: RewardRegistry | None, *, save: Callable[[dict], None],
              progress: ProgressFn | None) -> TrainingSession:
     def record_episode(episode: int, step: int, return_: float, length: int) -> None:
         curve.append([episode, step, return_, length])
+
+    def record_evaluation(step: int, policy) -> None:
+        if any(row[0] == step for row in eval_curve):
+            return  # already evaluated at this step (before an interruption)
+        eval_curve.extend(eval_curve_rows(policy, scenario, step, record.eval_episodes, rewards))
 
     def make_env(num_envs: int = 1, action_mode: str = "discrete") -> T1DVectorEnv:
         return T1DVectorEnv(num_envs=num_envs, scenario=scenario, mode="train", action_mode=action_mode,
@@ -201,6 +220,8 @@ def _session(scenario: Scenario, record: TrainingRecord, curve: list[list], resu
         resume_state=resume_state,
         progress=progress or (lambda s, e, r: None),
         rewards=rewards,
+        eval_every=record.eval_every,
+        record_evaluation=record_evaluation,
     )
 
 

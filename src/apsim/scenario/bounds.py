@@ -107,10 +107,15 @@ BOUNDS: dict[str, Bound] = {
     "control.bg_history_min": Bound(1, 1440, "readings", "one day of one-minute CGM readings in the observation"),
     "control.action_history": Bound(0, 96, "rates", "two days of 30-minute basal decisions in the observation"),
     "control.actions": Bound(0, 20, "x b*", "multiples of b*; the pump clips every rate at max_basal anyway"),
+    "control.observe.iob_duration_min": Bound(
+        160, 720, "min", "duration of insulin action; the exponential curve (peak 75 min) needs more than "
+        "150 min, and rapid-acting insulin acts for 3-8 h"
+    ),
     "len(control.actions)": Bound(1, 32, "actions", "one Q-value output per action"),
     # --- reward ----------------------------------------------------------------------------
     "reward.target_mgdl": Bound(70, 180, "mg/dL", "a target inside the clinical target range 70-180 mg/dL"),
     "reward.sigma_mgdl": Bound(1, 200, "mg/dL", "the width of the Gaussian reward"),
     "reward.range_mgdl": Bound(20, 600, "mg/dL", "glucose values a sensor reads (39-600 mg/dL) and slightly below"),
     "reward.penalty": Bound(-1e4, 1e4, "reward", "rewards enter float32 networks; the study uses -1000"),
+    "reward.extreme_mgdl": Bound(20, 600, "mg/dL", "glucose values a sensor reads (39-600 mg/dL) and slightly below"),
 }

@@ -15,7 +15,7 @@ from apsim.inputs import read_small_file
 from apsim.scenario.models import Scenario
 from apsim.scenario.parsing import DocumentError, parse_toml, parse_yaml
 
-DEFAULT_SCENARIO = "thesis"
+DEFAULT_SCENARIO = "default"
 _Model = TypeVar("_Model", bound=BaseModel)
 
 
@@ -71,7 +71,7 @@ def _exists(path: Path) -> bool:
 
 
 def load_scenario(source: str | Path | None = None) -> Scenario:
-    """A scenario from a file path, a built-in name, or the default (``thesis``) when None."""
+    """A scenario from a file path, a built-in name, or the default (``default``) when None."""
     if source is None:
         source = DEFAULT_SCENARIO
     path = Path(source)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -23,7 +24,7 @@ from pydantic import field_validator, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from apsim.scenario.bounds import BOUNDS, Bound
-from apsim.sim.model import REFERENCE_MGDL, optimal_basal
+from apsim.sim.model import DEFAULT_VARIANT, REFERENCE_MGDL, optimal_basal
 from apsim.sim.params import PARAMETER_NAMES, PatientParameters
 
 _HHMM = re.compile(r"([01][0-9]|2[0-3]):([0-5][0-9])")
@@ -84,6 +85,20 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class ScenarioDeprecationWarning(UserWarning):
+    """A scenario setting that still loads but has a newer spelling (the CLI prints one line)."""
+
+
+class Model(_Strict):
+    """Which equations the patient follows (SPEC §1, "Model variants").
+
+    ``hovorka2004``: the published equations. ``cambridge``: what the source study's code ran,
+    F01c = (F01/0.85)·G/(G + 1) at every G and renal clearance above 14 mmol/L.
+    """
+
+    variant: Literal["hovorka2004", "cambridge"] = "hovorka2004"
+
+
 class Patient(_Strict):
     """The simulated patient: body weight and optional overrides of model parameters."""
 
@@ -116,30 +131,43 @@ class Patient(_Strict):
             raise _problems("Patient", errors)
         return value
 
-    @model_validator(mode="after")
-    def _has_steady_state(self) -> Patient:
-        """The simulator starts every episode at the steady state under b*; it must exist."""
+    def optimal_basal(self, variant: str = DEFAULT_VARIANT) -> float:
+        """This patient's optimal basal rate b* [mU/min] under model ``variant`` (SPEC §1).
+
+        Raises ValueError when no basal rate reaches the glucose reference.
+        """
+        with np.errstate(all="ignore"):
+            params = PatientParameters.from_weights(self.weight_kg, self.params)
+            return float(optimal_basal(params, variant=variant)[0])
+
+    def steady_state_problem(self, variant: str = DEFAULT_VARIANT) -> str | None:
+        """Why this patient has no steady state under b* of model ``variant``, or None.
+
+        The simulator starts every episode at that steady state, so it must exist. The
+        variant is the scenario's (``Scenario.model``), so :class:`Scenario` runs this check.
+        """
         try:
-            b_star = self.optimal_basal_mU_min
+            b_star = self.optimal_basal(variant)
         except ValueError as err:
             b_star, reason = math.nan, str(err)
         else:
             reason = "these parameters give no positive optimal basal rate b*"
-        if not (math.isfinite(b_star) and b_star > 0):
-            p = PatientParameters.from_weights(self.weight_kg, self.params)
-            raise _problems("Patient", [(
-                ("params",),
-                f"{reason} (here EGP0 = {p.EGP0[0]:.4g} mmol/min, F01 = {p.F01[0]:.4g} mmol/min, "
-                f"glucose reference {REFERENCE_MGDL:g} mg/dL)",
-                self.params,
-            )])
-        return self
+        if math.isfinite(b_star) and b_star > 0:
+            return None
+        p = PatientParameters.from_weights(self.weight_kg, self.params)
+        return (
+            f"{reason} (here EGP0 = {p.EGP0[0]:.4g} mmol/min, F01 = {p.F01[0]:.4g} mmol/min, "
+            f"glucose reference {REFERENCE_MGDL:g} mg/dL)"
+        )
 
     @property
     def optimal_basal_mU_min(self) -> float:
-        """This patient's optimal basal rate b* [mU/min] (SPEC §1)."""
-        with np.errstate(all="ignore"):
-            return float(optimal_basal(PatientParameters.from_weights(self.weight_kg, self.params))[0])
+        """This patient's b* [mU/min] under the published equations (``hovorka2004``).
+
+        A scenario's patient follows the scenario's model variant: use
+        :attr:`Scenario.optimal_basal_mU_min` there.
+        """
+        return self.optimal_basal(DEFAULT_VARIANT)
 
 
 class Meal(_Strict):
@@ -194,6 +222,11 @@ class Meals(_Strict):
         "the end (SPEC §2: day 2's lunch of the 36 h study happens only when moved to 11:30).",
     )
     duration_min: number("meals.duration_min", int) = 1
+    repeat_daily: bool = Field(
+        default=True,
+        description="Repeat the daily meals on every day of the episode; false keeps day 1's meals only "
+        "(as the source study's code did).",
+    )
 
 
 class Bolus(_Strict):
@@ -202,12 +235,22 @@ class Bolus(_Strict):
     carb_ratio_g_per_U: number("bolus.carb_ratio_g_per_U") = 30.0
     carb_error: Annotated[float, Field(ge=0, lt=1), BeforeValidator(_not_bool)] = 0.3
     skip_prob: Probability = 0.0
+    skip_mode: Literal["per_bolus", "per_episode"] = Field(
+        default="per_bolus",
+        description="per_bolus: each bolus is skipped with probability skip_prob. per_episode: with probability "
+        "skip_prob, one uniformly chosen bolus of the episode is skipped (the source study's code).",
+    )
 
 
 class Sensor(_Strict):
     """The glucose sensor the controller reads: ideal, lagged, or lagged with CGM noise."""
 
     kind: Literal["ideal", "lag", "noise"] = "ideal"
+    metrics_on: Literal["plasma", "cgm"] = Field(
+        default="plasma",
+        description="Which glucose the metrics use: plasma glucose, or the sensor's reading (the source study "
+        "reported its sensor signal).",
+    )
 
 
 class Pump(_Strict):
@@ -216,8 +259,36 @@ class Pump(_Strict):
     max_basal_mU_min: number("pump.max_basal_mU_min", gt=0) = 100.0
 
 
+OBSERVATION_EXTRAS = ("iob", "bolus", "time_of_day")
+"""Optional observation extras (SPEC §3), in the order they follow the study's 34 values."""
+
+
+class Observe(_Strict):
+    """Extras appended to the observation, from the pump's own record and the clock only.
+
+    ``iob``: insulin on board [U] of the delivered basal above b* and the boluses, under an
+    exponential insulin action curve of ``iob_duration_min`` (negative while basal is below
+    b*). ``bolus``: the last bolus [U] and the minutes since it. ``time_of_day``: sin and cos
+    of the clock. Never the model's hidden states.
+    """
+
+    extras: list[Literal["iob", "bolus", "time_of_day"]] = Field(
+        default_factory=lambda: ["iob", "time_of_day"], max_length=3,
+        description="Extras after the study's 34 values; the default is the default scenario's. [] gives the "
+        "study's observation.",
+    )
+    iob_duration_min: number("control.observe.iob_duration_min") = 300.0
+
+    @field_validator("extras")
+    @classmethod
+    def _unique_in_order(cls, value: list[str]) -> list[str]:
+        if len(set(value)) != len(value):
+            raise ValueError("each extra at most once")
+        return sorted(value, key=OBSERVATION_EXTRAS.index)
+
+
 class Control(_Strict):
-    """The decision problem: step length, observation history, and the action set."""
+    """The decision problem: step length, observation history and extras, and the action set."""
 
     step_min: number("control.step_min", int, ge=1) = 30
     bg_history_min: number("control.bg_history_min", int, ge=1) = 30
@@ -227,24 +298,66 @@ class Control(_Strict):
         description="Discrete actions as multiples of the patient's optimal basal rate b*.",
         **count("control.actions"),
     )
+    observe: Observe = Field(default_factory=Observe)
+
+
+TERMINATION_MODES = ("never", "out_of_range", "extreme")
+
+
+def _termination_mode(value: object) -> object:
+    """Read round 1's boolean ``terminate`` as its mode, with a one-line deprecation note."""
+    if isinstance(value, bool):
+        mode = "out_of_range" if value else "never"
+        warnings.warn(
+            f"reward.terminate: {str(value).lower()} is deprecated; write terminate: {mode} "
+            f"(one of {', '.join(TERMINATION_MODES)})",
+            ScenarioDeprecationWarning,
+            stacklevel=2,
+        )
+        return mode
+    return value
+
+
+def _glucose_range(key: str) -> Any:
+    return tuple[number(key, gt=0), number(key, gt=0)]
 
 
 class Reward(_Strict):
-    """Reward function by name (see ``apsim.envs.rewards``) and the out-of-range penalty."""
+    """The reward by name (see ``apsim.envs.rewards``), the penalty, and training termination.
 
-    kind: str = Field(default="gaussian", min_length=1)
+    ``penalty``: when set, it replaces the reward of every step whose last reading is outside
+    ``range_mgdl``, whatever the termination mode; ``null`` means no penalty. ``terminate``
+    (training only; evaluation runs every episode to the end): ``never``; ``out_of_range``,
+    when a step's last reading is outside ``range_mgdl`` (the source study's text); or
+    ``extreme``, outside ``extreme_mgdl``.
+
+    The defaults are the default scenario's (the reward study's winner: ``gaussian-safe``, no
+    penalty, ``extreme``); ``scenarios/thesis.yaml`` spells out the study's text (``gaussian``,
+    −1000, ``out_of_range``).
+    """
+
+    kind: str = Field(default="gaussian-safe", min_length=1)
     target_mgdl: number("reward.target_mgdl", gt=0) = 108.0
     sigma_mgdl: number("reward.sigma_mgdl", gt=0) = 30.0
-    range_mgdl: tuple[number("reward.range_mgdl", gt=0), number("reward.range_mgdl", gt=0)] = (70.0, 180.0)
-    penalty: number("reward.penalty") = -1000.0
-    terminate: bool = Field(default=True, description="End the episode on an out-of-range step (training only).")
+    range_mgdl: _glucose_range("reward.range_mgdl") = (70.0, 180.0)
+    penalty: number("reward.penalty") | None = None
+    terminate: Annotated[Literal["never", "out_of_range", "extreme"], BeforeValidator(_termination_mode)] = Field(
+        default="extreme",
+        description="Training only: never | out_of_range (outside range_mgdl) | extreme (outside extreme_mgdl).",
+    )
+    extreme_mgdl: _glucose_range("reward.extreme_mgdl") = (40.0, 400.0)
 
-    @field_validator("range_mgdl")
+    @field_validator("range_mgdl", "extreme_mgdl")
     @classmethod
     def _ordered(cls, value: tuple[float, float]) -> tuple[float, float]:
         if value[0] >= value[1]:
             raise ValueError("the low end of the range must be below its high end")
         return value
+
+    @property
+    def termination_range_mgdl(self) -> tuple[float, float] | None:
+        """The glucose range whose exit ends a training episode [mg/dL], or None (``never``)."""
+        return {"never": None, "out_of_range": self.range_mgdl, "extreme": self.extreme_mgdl}[self.terminate]
 
 
 class Scenario(_Strict):
@@ -252,6 +365,7 @@ class Scenario(_Strict):
 
     name: str = Field(min_length=1)
     duration_min: number("duration_min", int, ge=1) = 2160
+    model: Model = Field(default_factory=Model)
     patient: Patient = Field(default_factory=Patient)
     meals: Meals = Field(default_factory=Meals)
     bolus: Bolus = Field(default_factory=Bolus)
@@ -268,9 +382,12 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _runnable(self) -> Scenario:
-        """Cross-field checks, all reported at once: every scheduled meal falls inside the
-        episode, the largest meal bolus is one a pump gives, and the pump can give b*."""
-        errors = [
+        """Cross-field checks, all reported at once: the patient has a steady state under b*
+        of the scenario's model variant, every scheduled meal falls inside the episode, the
+        largest meal bolus is one a pump gives, and the pump can give b*."""
+        no_steady_state = self.patient.steady_state_problem(self.model.variant)
+        errors = [] if no_steady_state is None else [(("patient", "params"), no_steady_state, self.patient.params)]
+        errors += [
             (
                 ("meals", "daily", i, "time"),
                 f"the {meal.time} meal is scheduled after the end of the {self.duration_min}-min episode, "
@@ -288,7 +405,8 @@ class Scenario(_Strict):
             if problem:
                 equation = f"({carbs:g} + {noise:g}) g x (1 + {error:g}) / {ratio:g} g/U"
                 errors.append((("bolus",), f"the largest meal bolus, {equation} = {problem}", largest))
-        b_star, max_basal = self.patient.optimal_basal_mU_min, self.pump.max_basal_mU_min
+        b_star = math.nan if no_steady_state else self.optimal_basal_mU_min
+        max_basal = self.pump.max_basal_mU_min
         if max_basal < b_star:
             errors.append((
                 ("pump", "max_basal_mU_min"),
@@ -301,12 +419,35 @@ class Scenario(_Strict):
         return self
 
     @property
+    def optimal_basal_mU_min(self) -> float:
+        """The patient's optimal basal rate b* [mU/min] under the scenario's model variant (SPEC §1)."""
+        return self.patient.optimal_basal(self.model.variant)
+
+    @property
     def n_steps(self) -> int:
         """Control steps per episode."""
         return self.duration_min // self.control.step_min
 
     def with_skip_prob(self, skip_prob: float) -> Scenario:
         """A copy with another bolus-skip probability (validated)."""
+        return self.with_bolus_skipping(skip_prob)
+
+    def with_bolus_skipping(self, skip_prob: float | None = None, skip_mode: str | None = None) -> Scenario:
+        """A copy with another bolus-skip probability and/or mode (validated; None keeps it).
+
+        Raises:
+            InputError: an invalid probability or mode, as ``--skip-bolus``/``--skip-mode``.
+        """
+        from apsim.errors import InputError
+
         data = self.model_dump()
-        data["bolus"]["skip_prob"] = skip_prob
-        return Scenario.model_validate(data)
+        if skip_prob is not None:
+            data["bolus"]["skip_prob"] = skip_prob
+        if skip_mode is not None:
+            data["bolus"]["skip_mode"] = skip_mode
+        try:
+            return Scenario.model_validate(data)
+        except ValidationError as err:
+            options = {"skip_prob": "--skip-bolus", "skip_mode": "--skip-mode"}
+            raise InputError(*(f"{options.get(str(e['loc'][-1]), '.'.join(map(str, e['loc'])))}: {e['msg']}"
+                               for e in err.errors(include_url=False))) from None

@@ -9,7 +9,9 @@ The error against a tight-tolerance ``solve_ivp`` reference is measured in the t
 
 The kernel is compiled with numba; it loops over patients and keeps each patient's state in
 registers for the whole horizon, so one call costs the same per patient-minute for a single
-environment step as for a batch of thousands.
+environment step as for a batch of thousands. The model variant (SPEC §1; ``hovorka2004`` or
+``cambridge``) reaches the kernel as an integer code and changes only the glucose losses
+F01c + F_R of dQ1/dt.
 """
 
 from __future__ import annotations
@@ -19,6 +21,11 @@ import numpy as np
 
 from apsim.sim.linear import transitions
 from apsim.sim.model import (
+    CAMBRIDGE,
+    CAMBRIDGE_F01_FRACTION,
+    CAMBRIDGE_F01_HALF_MMOL,
+    CAMBRIDGE_RENAL_THRESHOLD,
+    DEFAULT_VARIANT,
     G_F01_THRESHOLD,
     G_RENAL_THRESHOLD,
     MGDL_PER_MMOLL,
@@ -26,6 +33,7 @@ from apsim.sim.model import (
     RENAL_RATE,
     REFERENCE_MGDL,
     steady_state,
+    variant_code,
 )
 from apsim.sim.params import PARAMETER_NAMES, PatientParameters
 
@@ -37,26 +45,39 @@ _V_G = PARAMETER_NAMES.index("V_G")
 
 
 @numba.njit(cache=True, inline="always")
-def _glucose_rates(Q1, Q2, x1, x2, x3, U_G, k12, F01, V_G, EGP0):
-    """dQ1/dt, dQ2/dt [mmol/min] (Hovorka 2004, eqs. 1-2, 12-13)."""
-    G = Q1 / V_G
-    f01c = F01 if G >= G_F01_THRESHOLD else F01 * G / G_F01_THRESHOLD
-    f_r = RENAL_RATE * (G - G_RENAL_THRESHOLD) * V_G if G >= G_RENAL_THRESHOLD else 0.0
+def _glucose_losses(G, F01, V_G, variant):
+    """F01c + F_R [mmol/min] at plasma glucose G [mmol/L] under the variant with code
+    ``variant`` (:data:`apsim.sim.model.VARIANTS`; the equations of :mod:`apsim.sim.model`)."""
+    if variant == CAMBRIDGE:
+        f01c = F01 / CAMBRIDGE_F01_FRACTION * G / (G + CAMBRIDGE_F01_HALF_MMOL)
+        threshold = CAMBRIDGE_RENAL_THRESHOLD
+    else:  # hovorka2004, eqs. 12-13
+        f01c = F01 if G >= G_F01_THRESHOLD else F01 * G / G_F01_THRESHOLD
+        threshold = G_RENAL_THRESHOLD
+    f_r = RENAL_RATE * (G - threshold) * V_G if G >= threshold else 0.0
+    return f01c + f_r
+
+
+@numba.njit(cache=True, inline="always")
+def _glucose_rates(Q1, Q2, x1, x2, x3, U_G, k12, F01, V_G, EGP0, variant):
+    """dQ1/dt, dQ2/dt [mmol/min] (Hovorka 2004, eqs. 1-2, with the variant's losses)."""
+    losses = _glucose_losses(Q1 / V_G, F01, V_G, variant)
     egp = EGP0 * (1.0 - x3)
     if egp < 0.0:
         egp = 0.0
-    dQ1 = U_G - f01c - f_r - x1 * Q1 + k12 * Q2 + egp
+    dQ1 = U_G - losses - x1 * Q1 + k12 * Q2 + egp
     dQ2 = x1 * Q1 - (k12 + x2) * Q2
     return dQ1, dQ2
 
 
 @numba.njit(cache=True)
-def _advance(state, params, gut, ins, carbs, insulin, bg_out):
+def _advance(state, params, gut, ins, carbs, insulin, bg_out, variant):
     """Advance every patient by ``carbs.shape[1]`` minutes, in place.
 
     state (n, 10); params (n, 15); gut (n, 2, 3) and ins (n, 6, 7) are half-minute
     transitions [Φ | Γ]; carbs [g/min] and insulin [mU/min] are (n, m); bg_out (n, m)
-    receives the plasma glucose [mg/dL] at the end of each minute.
+    receives the plasma glucose [mg/dL] at the end of each minute. ``variant`` is the model
+    variant's integer code (:func:`apsim.sim.model.variant_code`).
     """
     n, m = carbs.shape
     for p in range(n):
@@ -88,14 +109,14 @@ def _advance(state, params, gut, ins, carbs, insulin, bg_out):
                     x1_h, x2_h, x3_h, ug_h = x1, x2, x3, D2 * inv_tau_d
             ug_1 = D2 * inv_tau_d
             # RK4 on (Q1, Q2) with h = 1 min.
-            k1a, k1b = _glucose_rates(Q1, Q2, x1_0, x2_0, x3_0, ug_0, k12, F01, V_G, EGP0)
+            k1a, k1b = _glucose_rates(Q1, Q2, x1_0, x2_0, x3_0, ug_0, k12, F01, V_G, EGP0, variant)
             k2a, k2b = _glucose_rates(
-                Q1 + 0.5 * k1a, Q2 + 0.5 * k1b, x1_h, x2_h, x3_h, ug_h, k12, F01, V_G, EGP0
+                Q1 + 0.5 * k1a, Q2 + 0.5 * k1b, x1_h, x2_h, x3_h, ug_h, k12, F01, V_G, EGP0, variant
             )
             k3a, k3b = _glucose_rates(
-                Q1 + 0.5 * k2a, Q2 + 0.5 * k2b, x1_h, x2_h, x3_h, ug_h, k12, F01, V_G, EGP0
+                Q1 + 0.5 * k2a, Q2 + 0.5 * k2b, x1_h, x2_h, x3_h, ug_h, k12, F01, V_G, EGP0, variant
             )
-            k4a, k4b = _glucose_rates(Q1 + k3a, Q2 + k3b, x1, x2, x3, ug_1, k12, F01, V_G, EGP0)
+            k4a, k4b = _glucose_rates(Q1 + k3a, Q2 + k3b, x1, x2, x3, ug_1, k12, F01, V_G, EGP0, variant)
             Q1 = Q1 + (k1a + 2.0 * k2a + 2.0 * k3a + k4a) / 6.0
             Q2 = Q2 + (k1b + 2.0 * k2b + 2.0 * k3b + k4b) / 6.0
             bg_out[p, t] = Q1 / V_G * MGDL_PER_MMOLL
@@ -108,15 +129,19 @@ def _advance(state, params, gut, ins, carbs, insulin, bg_out):
 class Simulator:
     """A batch of Hovorka patients advanced minute by minute.
 
-    ``params`` fixes the batch size n. The state starts (and :meth:`reset` returns it) at the
-    no-meal steady state under each patient's optimal basal rate b* (:attr:`b_star`, mU/min),
-    where plasma glucose is ``target_mgdl``.
+    ``params`` fixes the batch size n; ``variant`` names the model variant every patient
+    follows (:data:`apsim.sim.model.VARIANTS`, SPEC §1). The state starts (and :meth:`reset`
+    returns it) at the no-meal steady state under each patient's optimal basal rate b*
+    (:attr:`b_star`, mU/min) of that variant, where plasma glucose is ``target_mgdl``.
     """
 
-    def __init__(self, params: PatientParameters, target_mgdl: float = REFERENCE_MGDL):
+    def __init__(self, params: PatientParameters, target_mgdl: float = REFERENCE_MGDL,
+                 variant: str = DEFAULT_VARIANT):
         self.params = params
         self.target_mgdl = float(target_mgdl)
-        initial, self.b_star = steady_state(params, self.target_mgdl)
+        self._variant_code = variant_code(variant)
+        self.variant = variant
+        initial, self.b_star = steady_state(params, self.target_mgdl, variant)
         self._initial = np.ascontiguousarray(initial.T)
         self._state = self._initial.copy()
         self._param_matrix = params.as_matrix()
@@ -163,5 +188,5 @@ class Simulator:
             raise ValueError(f"inputs must both have shape ({self.n}, minutes)")
         if out is None:
             out = np.empty(carbs.shape)
-        _advance(self._state, self._param_matrix, self._gut, self._ins, carbs, insulin, out)
+        _advance(self._state, self._param_matrix, self._gut, self._ins, carbs, insulin, out, self._variant_code)
         return out

@@ -1,6 +1,10 @@
-# The default scenario of apsim (SPEC §2): a 70 kg patient over 36 h with four daily meals.
+# The source study's scenario as its text describes it (SPEC §2): a 70 kg patient over 36 h
+# with four daily meals, the Gaussian reward with a -1000 penalty, and training episodes
+# ending whenever a reading leaves 70-180 mg/dL. Every field is spelled out, so it keeps its
+# meaning whatever the defaults.
 name: thesis
 duration_min: 2160            # 36 h, starting at 00:00
+model: {variant: hovorka2004} # the published equations (SPEC §1)
 patient:
   weight_kg: 70
   params: {}                  # optional overrides of model parameters by name, e.g. {S_IT: 4.0e-3}
@@ -13,21 +17,25 @@ meals:
   carbs_noise_g: 20           # each amount += U(-20, +20)
   time_shifts_min: [-30, 0, 30]   # one drawn per meal
   duration_min: 1             # minutes over which a meal is eaten
+  repeat_daily: true          # the daily meals happen on day 2 as well
 bolus:
   carb_ratio_g_per_U: 30
   carb_error: 0.3             # estimate = true * (1 + U(-0.3, +0.3))
   skip_prob: 0.0
-sensor: {kind: ideal}         # ideal | lag | noise
+  skip_mode: per_bolus        # each bolus skipped with probability skip_prob
+sensor: {kind: ideal, metrics_on: plasma}   # ideal | lag | noise; metrics on plasma glucose
 pump: {max_basal_mU_min: 100}
 control:
   step_min: 30
   bg_history_min: 30
   action_history: 4
   actions: [0, 1, 3]          # multiples of the patient's b*
+  observe: {extras: []}       # the study's 34 values: 30 CGM readings, 4 basal rates
 reward:
   kind: gaussian
   target_mgdl: 108
   sigma_mgdl: 30
   range_mgdl: [70, 180]
   penalty: -1000
-  terminate: true             # in training only
+  terminate: out_of_range     # in training only: the step's last reading outside range_mgdl
+  extreme_mgdl: [40, 400]     # used by terminate: extreme only

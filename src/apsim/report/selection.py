@@ -1,0 +1,176 @@
+"""Choosing an arm of an experiment from its selection evaluations (``OUT/selection/``).
+
+An experiment with arms evaluates each arm's trained runs twice: on the test episodes
+(``OUT/eval/``, which the report compares) and on a separate selection seed
+(``OUT/selection/<arm>/<algo>-seed<N>-skip<P>/``, ``evaluation.selection_seed``), so that
+the arm is chosen on episodes the reported figures do not use. The rule:
+
+    the arm with the highest mean per-episode TIR over its presets × seeds among arms with
+    no level-2 event in their selection episodes (else the fewest).
+
+Only learning algorithms count: ``basal`` and any run without a training seed (a baseline)
+are left out, and an arm with no learning run has no row. Per arm, ``tir_mean`` and
+``tbr70_mean`` are the means over its runs of each run's ``tir_mean`` / ``tbr70_mean``
+(per-episode means); ``tir_sd_over_runs`` their SD (ddof 1, NaN for one run);
+``hypo54_events`` and ``severe_hypo_episodes`` sums over its runs' episodes. An arm is
+``eligible`` when it had no level-2 event. A run whose summary.csv predates the event
+counts leaves its arm's ``hypo54_events`` unknown (NaN): such an arm is not eligible, and
+ranks after every arm with a known count. Ties go to the higher TIR, then to the name.
+
+:func:`write_selection` writes ``selection.csv`` (the rows, best first) and
+``selection.md`` (the table and one sentence naming the winner and why), each atomically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from apsim.artifacts.io import write_csv, write_text
+from apsim.errors import InputError
+from apsim.report.collect import EvaluationRun, scan_runs
+from apsim.report.markdown import md_escape
+from apsim.report.tables import BASELINE
+
+SELECTION_COLUMNS = ("scenario", "runs", "episodes", "tir_mean", "tir_sd_over_runs", "tbr70_mean",
+                     "hypo54_events", "severe_hypo_episodes", "eligible", "winner")
+"""The columns of a :func:`select_arm` row, in the order ``selection.csv`` writes them."""
+SELECTION_FILES = ("selection.csv", "selection.md")
+RULE = ("the arm with the highest mean per-episode TIR over its presets × seeds among arms with no "
+        "level-2 event in their selection episodes (else the fewest)")
+
+
+def is_candidate(run: EvaluationRun) -> bool:
+    """Whether ``run`` counts for the selection: a learning algorithm's run (not ``basal``,
+    and with a training seed)."""
+    return run.algo != BASELINE and run.train_seed is not None
+
+
+def _total(values: list[float]) -> float:
+    """The sum of counts, NaN if any is missing."""
+    return math.nan if any(math.isnan(v) for v in values) else float(sum(values))
+
+
+def _rank(row: dict[str, object]) -> tuple:
+    """Sort key of the rule: eligible arms by TIR; then the others by fewest events, then TIR; then name."""
+    events = float(row["hypo54_events"])
+    tir = float(row["tir_mean"])
+    tir = -math.inf if math.isnan(tir) else tir
+    if row["eligible"]:
+        return (0, 0.0, -tir, row["scenario"])
+    return (1, math.inf if math.isnan(events) else events, -tir, row["scenario"])
+
+
+def select_arm(evaluations: list[EvaluationRun]) -> tuple[list[dict[str, object]], str | None]:
+    """Rows of :data:`SELECTION_COLUMNS`, one per arm (the runs' scenario), best first, and
+    the winning arm (None when no arm has a learning run). See the module docstring."""
+    arms: dict[str, list[EvaluationRun]] = defaultdict(list)
+    for run in evaluations:
+        if is_candidate(run):
+            arms[run.scenario].append(run)
+    rows = []
+    for scenario, runs in arms.items():
+        tir = np.array([r.summary.get("tir_mean", math.nan) for r in runs])
+        tbr = np.array([r.summary.get("tbr70_mean", math.nan) for r in runs])
+        events = _total([r.summary.get("hypo54_events", math.nan) for r in runs])
+        rows.append({
+            "scenario": scenario,
+            "runs": len(runs),
+            "episodes": int(sum(len(r.episodes["episode"]) for r in runs)),
+            "tir_mean": float(tir.mean()),
+            "tir_sd_over_runs": float(tir.std(ddof=1)) if tir.size > 1 else math.nan,
+            "tbr70_mean": float(tbr.mean()),
+            "hypo54_events": events,
+            "severe_hypo_episodes": _total([r.summary.get("severe_hypo_episodes", math.nan) for r in runs]),
+            "eligible": events == 0,
+            "winner": False,
+        })
+    rows.sort(key=_rank)
+    if not rows:
+        return rows, None
+    rows[0]["winner"] = True
+    return rows, str(rows[0]["scenario"])
+
+
+def _number(value: object, digits: int = 2) -> str:
+    value = float(value)
+    if math.isnan(value):
+        return "–"
+    return f"{value:.0f}" if digits == 0 else f"{value:.{digits}f}"
+
+
+def selection_sentence(rows: list[dict[str, object]], winner: str | None) -> str:
+    """One sentence naming the winner and why."""
+    if winner is None:
+        return "No arm has a run of a learning algorithm in its selection episodes: no arm is selected."
+    [row] = [r for r in rows if r["scenario"] == winner]
+    eligible = [r for r in rows if r["eligible"]]
+    name = f"**{md_escape(winner)}**"
+    if row["eligible"]:
+        return (f"{name} is selected: the highest mean per-episode TIR ({float(row['tir_mean']):.2f} %) among the "
+                f"{len(eligible)} of {len(rows)} arm(s) with no level-2 hypoglycaemia event in their selection "
+                f"episodes.")
+    events = _number(row["hypo54_events"], 0)
+    return (f"No arm was free of level-2 hypoglycaemia events in its selection episodes; {name} is selected "
+            f"as the arm with the fewest ({events}), at a mean per-episode TIR of {float(row['tir_mean']):.2f} %.")
+
+
+def selection_markdown(rows: list[dict[str, object]], winner: str | None, level: int = 1,
+                       left_out: list[str] = ()) -> str:
+    """The selection table under a heading of ``level`` (1 in selection.md, 2 in index.md)."""
+    head = ("| scenario | runs | episodes | tir_mean | tbr70_mean | hypo54_events | severe_hypo_episodes "
+            "| eligible | winner |")
+    rule = "|" + "---|" * 9
+    body = []
+    for r in rows:
+        tir = _number(r["tir_mean"])
+        sd = _number(r["tir_sd_over_runs"])
+        body.append(f"| {md_escape(r['scenario'])} | {r['runs']} | {r['episodes']} | "
+                    f"{tir if sd == '–' else f'{tir} ± {sd}'} | {_number(r['tbr70_mean'])} | "
+                    f"{_number(r['hypo54_events'], 0)} | {_number(r['severe_hypo_episodes'], 0)} | "
+                    f"{'yes' if r['eligible'] else 'no'} | {'**yes**' if r['winner'] else ''} |")
+    parts = [f"{'#' * level} Selection of an arm", "",
+             f"Rule: {RULE}. Learning algorithms only (basal left out); TIR and TBR in %, mean ± SD over "
+             "runs (presets × seeds); events and episodes below 54 mg/dL summed over the selection episodes.",
+             ""]
+    if rows:
+        parts += [head, rule, *body, ""]
+    parts += [selection_sentence(rows, winner), ""]
+    if left_out:
+        parts += [f"{len(left_out)} selection run(s) did not finish and are not counted:", "",
+                  *(f"- {md_escape(p)}" for p in left_out), ""]
+    return "\n".join(parts)
+
+
+def write_selection_files(out_dir: Path, rows: list[dict[str, object]], winner: str | None,
+                          left_out: list[str] = ()) -> dict[str, Path]:
+    """``selection.csv`` and ``selection.md`` of ``rows`` in ``out_dir``, atomically."""
+    out_dir = Path(out_dir)
+    return {
+        "selection.csv": write_csv(out_dir / "selection.csv", SELECTION_COLUMNS,
+                                   [[r[c] for c in SELECTION_COLUMNS] for r in rows]),
+        "selection.md": write_text(out_dir / "selection.md", selection_markdown(rows, winner, left_out=left_out)),
+    }
+
+
+def write_selection(selection_dir: Path, out_dir: Path) -> tuple[str | None, dict[str, Path]]:
+    """Select an arm from the evaluations under ``selection_dir`` (``OUT/selection/``) and
+    write ``selection.csv`` and ``selection.md`` into ``out_dir``; returns the winner (None
+    when no arm has a learning run) and the files written. Every finished evaluation under
+    ``selection_dir`` counts, wherever it lies; runs that did not finish are listed in
+    selection.md. No finished evaluation at all is an InputError."""
+    selection_dir = Path(selection_dir)
+    evaluations, _, left_out = scan_runs([selection_dir])
+    if not evaluations:
+        raise InputError(f"{selection_dir}: no finished selection evaluation")
+    rows, winner = select_arm(evaluations)
+    names = []
+    for path in left_out:
+        try:
+            names.append(Path(path).relative_to(selection_dir).as_posix())
+        except ValueError:
+            names.append(Path(path).as_posix())
+    return winner, write_selection_files(out_dir, rows, winner, names)
