@@ -35,7 +35,8 @@ def write_experiment(folder: Path, **changes) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     data = yaml.safe_load((SCENARIOS / "experiment1.yaml").read_text(encoding="utf-8"))
     data.update({"algorithms": ["basal", "dqn"], "seeds": [0], **changes})
-    shutil.copy(SCENARIOS / data["scenario"], folder / data["scenario"])
+    if (SCENARIOS / data["scenario"]).is_file():  # experiment1.yaml names the built-in default
+        shutil.copy(SCENARIOS / data["scenario"], folder / data["scenario"])
     path = folder / "small.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path
