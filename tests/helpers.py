@@ -46,9 +46,9 @@ def read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(handle))
 
 
-def scenario_with(**changes) -> Scenario:
-    """The default scenario with nested changes, e.g. ``bolus__skip_prob=0.1``."""
-    data = default_scenario().model_dump()
+def changed(scenario: Scenario, **changes) -> Scenario:
+    """``scenario`` with nested changes, e.g. ``bolus__skip_prob=0.1`` (validated)."""
+    data = scenario.model_dump()
     for key, value in changes.items():
         *parents, leaf = key.split("__")
         node = data
@@ -56,3 +56,20 @@ def scenario_with(**changes) -> Scenario:
             node = node[part]
         node[leaf] = value
     return Scenario.model_validate(data)
+
+
+def scenario_with(**changes) -> Scenario:
+    """The default scenario with nested changes, e.g. ``bolus__skip_prob=0.1``."""
+    return changed(default_scenario(), **changes)
+
+
+def markdown_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
+    """Every markdown table of ``text`` as (header cells, body rows of cells)."""
+    tables, block = [], []
+    for line in [*text.splitlines(), ""]:
+        if line.startswith("|"):
+            block.append([cell.strip() for cell in line.strip().strip("|").split("|")])
+        elif block:
+            tables.append((block[0], block[2:]))
+            block = []
+    return tables

@@ -30,24 +30,18 @@ from apsim.errors import InputError
 from apsim.policy import Patients
 from apsim.scenario import Scenario, load_scenario
 from apsim.sim import PatientParameters, optimal_basal
+from helpers import changed
 
 THESIS = load_scenario("thesis")
 ALL = ["iob", "bolus", "time_of_day"]
 
 
 def thesis_with(extras=(), iob_duration_min=None, **top) -> Scenario:
-    """The thesis scenario with observation extras and optional top-level changes."""
-    data = THESIS.model_dump()
-    data["control"]["observe"]["extras"] = list(extras)
+    """The thesis scenario with observation extras and optional nested changes."""
+    observe = {"control__observe__extras": list(extras)}
     if iob_duration_min is not None:
-        data["control"]["observe"]["iob_duration_min"] = iob_duration_min
-    for key, value in top.items():
-        *parents, leaf = key.split("__")
-        node = data
-        for part in parents:
-            node = node[part]
-        node[leaf] = value
-    return Scenario.model_validate(data)
+        observe["control__observe__iob_duration_min"] = iob_duration_min
+    return changed(THESIS, **observe, **top)
 
 
 def closed_form_iob(t: np.ndarray, D: float = 300.0, tp: float = IOB_PEAK_MIN) -> np.ndarray:

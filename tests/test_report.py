@@ -26,7 +26,7 @@ from apsim.report import build_report
 from apsim.report.collect import collect_runs
 from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord
 from apsim.scenario import load_scenario
-from helpers import read_rows, run_apsim
+from helpers import markdown_tables, read_rows, run_apsim
 
 MINUTES = 2160
 SCENARIO = load_scenario("thesis").model_dump(mode="json")  # its episodes last MINUTES
@@ -107,18 +107,6 @@ def standard_runs(root: Path) -> Path:
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def markdown_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
-    """Every markdown table of ``text`` as (header cells, body rows of cells)."""
-    tables, block = [], []
-    for line in [*text.splitlines(), ""]:
-        if line.startswith("|"):
-            block.append([cell.strip() for cell in line.strip().strip("|").split("|")])
-        elif block:
-            tables.append((block[0], block[2:]))
-            block = []
-    return tables
 
 
 def column(tables, name: str) -> dict[str, str]:

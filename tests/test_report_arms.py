@@ -26,7 +26,7 @@ from apsim.report.collect import collect_runs
 from apsim.report.selection import SELECTION_COLUMNS, select_arm, write_selection
 from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord
 from apsim.scenario import default_scenario
-from helpers import read_rows, run_apsim
+from helpers import markdown_tables, read_rows, run_apsim
 
 BASE = default_scenario().model_dump(mode="json")
 MINUTES = BASE["duration_min"]
@@ -122,17 +122,6 @@ def experiment(root: Path, *, old_arm: str | None = None, eval_curves: bool = Tr
                 make_training(root / "train" / arm / f"{algo}-seed{seed}", algo, arm, seed,
                               eval_tir=[tir - 20 + seed, tir - 10 + seed, tir + seed] if eval_curves else None)
     return root
-
-
-def markdown_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
-    tables, block = [], []
-    for line in [*text.splitlines(), ""]:
-        if line.startswith("|"):
-            block.append([cell.strip() for cell in line.strip().strip("|").split("|")])
-        elif block:
-            tables.append((block[0], block[2:]))
-            block = []
-    return tables
 
 
 def cells(tables, name: str) -> dict[tuple[str, str], str]:
