@@ -5,7 +5,7 @@
 # Run with: apsim experiment scenarios/experiment-reward.yaml --jobs 2
 name: experiment-reward
 scenario: thesis.yaml
-algorithms: [dqn, ddqn, per, rainbow]
+algorithms: [basal, oracle, dqn, ddqn, per, rainbow]
 seeds: [0, 1, 2]
 steps: 100000
 overrides:

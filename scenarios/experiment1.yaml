@@ -2,7 +2,7 @@
 # three actions. Run with: apsim experiment scenarios/experiment1.yaml --jobs 2
 name: experiment1
 scenario: default               # the built-in default scenario (scenarios/default.yaml)
-algorithms: [basal, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
+algorithms: [basal, oracle, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
 seeds: [0, 1, 2]
 steps: 100000
 overrides:

@@ -3,7 +3,7 @@
 # (runs/experiment1/ next to runs/experiment3/) are reused when their configuration matches.
 name: experiment3
 scenario: default
-algorithms: [basal, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
+algorithms: [basal, oracle, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
 seeds: [0, 1, 2]
 steps: 100000
 overrides:

@@ -2,7 +2,7 @@
 # and basal. Run with: apsim experiment scenarios/thesis-code-experiment1.yaml --jobs 2
 name: thesis-code-experiment1
 scenario: thesis-code.yaml
-algorithms: [basal, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
+algorithms: [basal, oracle, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
 seeds: [0, 1, 2]
 steps: 100000
 overrides:

@@ -2,7 +2,7 @@
 # three actions. Run with: apsim experiment scenarios/thesis-experiment1.yaml --jobs 2
 name: thesis-experiment1
 scenario: thesis.yaml          # a path relative to this file, or a built-in scenario name
-algorithms: [basal, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
+algorithms: [basal, oracle, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
 seeds: [0, 1, 2]
 steps: 100000
 overrides:

@@ -3,7 +3,7 @@
 # (runs/thesis-experiment1/ next to runs/thesis-experiment3/) are reused when their configuration matches.
 name: thesis-experiment3
 scenario: thesis.yaml
-algorithms: [basal, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
+algorithms: [basal, oracle, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
 seeds: [0, 1, 2]
 steps: 100000
 overrides:

@@ -38,7 +38,7 @@ from apsim.runs.train import train_group, train_run
 from helpers import captured
 
 PRESETS = ("dqn", "ddqn", "dueling", "dueling-ddqn", "per", "noisy", "categorical", "rainbow")
-BG_HEADER = "episode,minute,bg_mgdl,basal_mU_min,bolus_mU,carbs_g,cgm_mgdl"
+BG_HEADER = "episode,minute,bg_mgdl,basal_mU_min,bolus_mU,carbs_g,cgm_mgdl,guarded,patient"
 SUMMARY_PREFIX = [
     "algo", "scenario", "episodes", "skip_prob", "tir_mean_trace", "tar_mean_trace", "tbr_mean_trace",
     "mu", "sigma", "tir_14", "tar_14", "tbr_14",
@@ -48,7 +48,7 @@ CONSENSUS = [
     "basal_mean", "sigma_a", "tdi_U_day",
 ]
 SUMMARY_HEADER = [*SUMMARY_PREFIX, *(f"{m}_{s}" for m in CONSENSUS for s in ("mean", "sd")), "severe_hypo_episodes",
-                  "hypo70_events", "hypo54_events"]
+                  "hypo70_events", "hypo54_events", "guarded_minutes"]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 MINUTES = 2160
 
@@ -276,8 +276,10 @@ def test_evaluate_bg_csv_is_long_format(basal_eval):
     out, _ = basal_eval
     lines = (out / "bg.csv").read_text().splitlines()
     assert lines[0] == BG_HEADER
-    table = np.loadtxt(out / "bg.csv", delimiter=",", skiprows=1)
-    assert table.shape == (3 * MINUTES, 7)
+    table = np.loadtxt(out / "bg.csv", delimiter=",", skiprows=1, usecols=range(8))
+    assert table.shape == (3 * MINUTES, 8)
+    assert not table[:, 7].any()  # no guard: no minute overridden
+    assert {line.rsplit(",", 1)[1] for line in lines[1:]} == {"mean-70kg"}
     episode, minute = table[:, 0].astype(int), table[:, 1].astype(int)
     for k in range(3):
         assert np.array_equal(minute[episode == k], np.arange(MINUTES))
@@ -325,8 +327,8 @@ def test_evaluate_skip_bolus_pairs_meals(capsys, basal_eval, tmp_path):
     assert code == 0, err
     assert json.loads(out)["skip_prob"] == 0.5
     assert float(read_rows(tmp_path / "skip" / "summary.csv")[1][0]["skip_prob"]) == 0.5
-    skipped = np.loadtxt(tmp_path / "skip" / "bg.csv", delimiter=",", skiprows=1)
-    reference = np.loadtxt(first / "bg.csv", delimiter=",", skiprows=1)
+    skipped = np.loadtxt(tmp_path / "skip" / "bg.csv", delimiter=",", skiprows=1, usecols=range(8))
+    reference = np.loadtxt(first / "bg.csv", delimiter=",", skiprows=1, usecols=range(8))
     assert np.array_equal(skipped[:, 5], reference[:, 5])  # the same meals, paired by seed
     assert skipped[:, 4].sum() < reference[:, 4].sum()  # but fewer boluses
 

@@ -84,7 +84,7 @@ def finished(tmp_path_factory) -> Path:
 def test_experiment1_file_is_spec_experiment_1(tmp_path):
     experiment, scenario = load_experiment(SCENARIOS / "experiment1.yaml")
     assert experiment.name == "experiment1"
-    assert experiment.algorithms == ["basal", *PRESETS]
+    assert experiment.algorithms == ["basal", "oracle", *PRESETS]
     assert len(scenario.control.actions) == 3
     assert experiment.seeds == [0, 1, 2]
     assert experiment.steps == 100_000
@@ -94,11 +94,12 @@ def test_experiment1_file_is_spec_experiment_1(tmp_path):
     assert experiment.reuse is None
 
     jobs = plan_jobs(experiment, scenario, collect_algorithms(make_plugin_manager(autoload=False)), tmp_path)
-    assert len(jobs) == 8 + 1  # one job per algorithm: its seeds train together
-    assert [j.label for j in jobs if not j.learning] == ["basal-seed0"]  # basal does not learn: evaluated once
+    assert len(jobs) == 8 + 2  # one job per algorithm: its seeds train together
+    # the two references do not learn: each is evaluated once
+    assert [j.label for j in jobs if not j.learning] == ["basal-seed0", "oracle-seed0"]
     assert all(len(j.runs) == 3 for j in jobs if j.learning)
     runs = [r for j in jobs for r in j.runs]
-    assert len(runs) == 8 * 3 + 1
+    assert len(runs) == 8 * 3 + 2
     assert all(r.train_dir == tmp_path / "train" / r.label for r in runs if r.learning)
 
 

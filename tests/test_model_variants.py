@@ -169,8 +169,8 @@ def synthetic_result(metrics_on: str) -> EvaluationResult:
     cgm = np.full((2, d), 120.0)
     cgm[:, : d // 2] = 200.0
     trajectory = {"bg_mgdl": np.full((2, d), 120.0), "cgm_mgdl": cgm, "basal_mU_min": np.full((2, d), 6.4),
-                  "bolus_mU": np.zeros((2, d)), "carbs_g": np.zeros((2, d))}
-    return EvaluationResult(s, 1000, trajectory, np.zeros(2), np.full(2, 6.4))
+                  "bolus_mU": np.zeros((2, d)), "carbs_g": np.zeros((2, d)), "guarded": np.zeros((2, d))}
+    return EvaluationResult(s, 1000, trajectory, np.zeros(2), np.full(2, 6.4), [s.patient.label] * 2)
 
 
 def test_metrics_on_cgm_use_the_cgm_column():

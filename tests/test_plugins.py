@@ -31,6 +31,7 @@ from apsim.plugins import (
     AUTOLOAD_ENV,
     PROJECT_NAME,
     collect_algorithms,
+    collect_guards,
     collect_rewards,
     hookimpl,
     hookspecs,
@@ -42,7 +43,7 @@ from apsim.plugins import builtin as builtin_plugin
 from apsim.scenario import Scenario, default_scenario
 
 DOCS = Path(__file__).resolve().parent.parent / "docs" / "plugins.md"
-BUILTIN_ALGORITHMS = ["basal", "dqn", "ddqn", "dueling", "dueling-ddqn", "per", "noisy", "categorical", "rainbow"]
+BUILTIN_ALGORITHMS = ["basal", "oracle", "dqn", "ddqn", "dueling", "dueling-ddqn", "per", "noisy", "categorical", "rainbow"]
 REWARD_NAME = "test-quarter"
 
 
@@ -257,9 +258,76 @@ def test_a_reward_name_taken_by_another_function_is_a_warning():
     assert len(pm.warnings) == 1 and "'clash'" in pm.warnings[0] and "gaussian" in pm.warnings[0]
 
 
+class HalfConfig(BaseModel):
+    """Options of the fake guard ``test-half``."""
+
+    model_config = ConfigDict(extra="forbid")
+    fraction: float = 0.5
+
+
+class HalfGuard:
+    """Delivers ``fraction`` of whatever the policy asks for, every minute."""
+
+    def __init__(self, config: HalfConfig, n: int):
+        self.fraction = config.fraction
+
+    def reset(self, index, cgm_mgdl, b_star) -> None:
+        pass
+
+    def rate(self, requested):
+        return self.fraction * requested
+
+    def observe(self, cgm_mgdl) -> None:
+        pass
+
+    def get_state(self) -> dict:
+        return {}
+
+    def set_state(self, state: dict) -> None:
+        pass
+
+
+class GuardPlugin(Plugin):
+    @hookimpl
+    def register_guards(self, register):
+        register("test-half", HalfGuard, HalfConfig, "half of every rate, for tests")
+
+
+def test_hook_register_guards():
+    pm = make_plugin_manager(plugins=[GuardPlugin("guard_plugin")], autoload=False)
+    guards = collect_guards(pm)
+    assert pm.warnings == []
+    assert {s.name: s.package for s in guards.specs()} == {"lgs": "apsim", "test-half": "test"}
+    scenario = Scenario.model_validate({**default_scenario().model_dump(), "guard": {"kind": "test-half", "fraction": 0.25}})
+    env = T1DEnv(scenario, mode="eval", action_mode="rate", guards=guards)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([8.0], dtype=np.float32))
+    assert info["basal_mU_min"] == pytest.approx(2.0)  # a quarter of 8 mU/min, every minute
+    assert info["guarded_minutes"] == scenario.control.step_min
+    # Options are validated by the guard's own config, one line per problem.
+    bad = Scenario.model_validate({**scenario.model_dump(), "guard": {"kind": "test-half", "fraction": "x"}})
+    with pytest.raises(InputError, match=r"guard\.fraction"):
+        T1DEnv(bad, guards=guards)
+    # Without the plugin the guard is unknown; each collection fills a new registry.
+    with pytest.raises(InputError, match="unknown guard 'test-half'"):
+        T1DEnv(scenario, guards=collect_guards(make_plugin_manager(autoload=False)))
+
+
+def test_a_guard_name_taken_twice_is_a_warning():
+    class Clash(Plugin):
+        @hookimpl
+        def register_guards(self, register):
+            register("lgs", HalfGuard, HalfConfig, "clashes with the built-in")
+
+    pm = make_plugin_manager(plugins=[Clash("clash")], autoload=False)
+    guards = collect_guards(pm)
+    assert guards.spec("lgs").factory is not HalfGuard
+    assert len(pm.warnings) == 1 and "'clash'" in pm.warnings[0] and "lgs" in pm.warnings[0]
+
+
 def test_every_hook_has_a_test():
     hooks = [name for name, _ in inspect.getmembers(hookspecs) if hasattr(getattr(hookspecs, name), f"{PROJECT_NAME}_spec")]
-    assert sorted(hooks) == ["register_algorithms", "register_rewards"]
+    assert sorted(hooks) == ["register_algorithms", "register_guards", "register_rewards"]
     tests = {name for name in globals() if name.startswith("test_hook_")}
     assert not [hook for hook in hooks if f"test_hook_{hook}" not in tests]
 
@@ -274,7 +342,7 @@ def test_builtins_are_registered_through_the_same_hook():
     assert [impl.plugin for impl in impls] == [builtin_plugin]
     seen: list[tuple[str, str]] = []
     builtin_plugin.register_algorithms(register=lambda name, factory, config, summary, kind="learning": seen.append((name, kind)))
-    assert seen == [("basal", "baseline")] + [(name, "learning") for name in BUILTIN_ALGORITHMS[1:]]
+    assert seen == [("basal", "baseline"), ("oracle", "baseline")] + [(name, "learning") for name in BUILTIN_ALGORITHMS[2:]]
     registry = collect_algorithms(pm)
     assert registry.names() == BUILTIN_ALGORITHMS
     assert {spec.package for spec in registry.specs()} == {"apsim"}

@@ -77,7 +77,8 @@ EXTREME = (LAST < 40) | (LAST > 400)
 def stepped(scenario: Scenario, mode: str, cgm: np.ndarray = CGM):
     """One step of an EnvCore whose loop returns ``cgm``: (reward, terminated, truncated)."""
     core = EnvCore(scenario, cgm.shape[0], mode=mode)
-    core.loop.step = lambda rates: StepReadings(bg_mgdl=cgm, cgm_mgdl=cgm, basal_mU_min=rates)
+    core.loop.step = lambda rates: StepReadings(bg_mgdl=cgm, cgm_mgdl=cgm, basal_mU_min=rates,
+                                                guarded=np.zeros(cgm.shape, dtype=bool))
     reward, terminated, truncated, _ = core.step(np.ones(cgm.shape[0], dtype=np.int64))
     return reward, terminated, truncated
 

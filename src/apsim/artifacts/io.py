@@ -88,20 +88,32 @@ def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) 
 
 
 def write_columns_csv(path: Path, columns: dict[str, np.ndarray], formats: dict[str, str]) -> Path:
-    """Write equal-length numeric columns fast, atomically, with the bytes ``numpy.savetxt`` gives.
+    """Write equal-length columns fast, atomically, with the bytes ``numpy.savetxt`` gives.
 
-    ``formats`` gives a printf format per column, e.g. ``{"minute": "%d", "bg": "%.4f"}``.
-    A column with few distinct values (minutes, a constant basal rate, mostly-zero boluses)
-    formats each distinct value once.
+    ``formats`` gives a printf format per numeric column, e.g. ``{"minute": "%d", "bg": "%.4f"}``;
+    a text column (an array of strings, e.g. patient names) has the format ``"%s"`` and is
+    written as it is, so its values must not hold commas, quotes or line breaks. A column with
+    few distinct values (minutes, a constant basal rate, mostly-zero boluses) formats each
+    distinct value once.
     """
     names = list(columns)
-    cells = [_formatted(np.asarray(columns[n], dtype=np.float64), formats[n]) for n in names]
+    cells = [_text_cells(n, columns[n]) if formats[n] == "%s" else
+             _formatted(np.asarray(columns[n], dtype=np.float64), formats[n]) for n in names]
     lengths = {len(c) for c in cells}
     if len(lengths) > 1:
         raise ValueError(f"columns have different lengths: {sorted(lengths)}")
     body = "\n".join(map(",".join, zip(*cells)))
     text = ",".join(names) + "\n" + (body + "\n" if body else "")
     return write_text(path, text)
+
+
+def _text_cells(name: str, values: np.ndarray) -> list[str]:
+    """The cells of a text column; a value that would need CSV quoting is a ValueError."""
+    cells = [str(v) for v in np.asarray(values).tolist()]
+    bad = next((c for c in cells if any(ch in c for ch in ',"\r\n')), None)
+    if bad is not None:
+        raise ValueError(f"column {name!r}: {bad!r} holds a comma, quote or line break")
+    return cells
 
 
 def _formatted(values: np.ndarray, fmt: str) -> list[str]:

@@ -38,6 +38,8 @@ from numpy.typing import ArrayLike
 from apsim.artifacts.io import atomic_write
 
 __all__ = [
+    "agp_window",
+    "agp_window_text",
     "draw_agp",
     "draw_eval_curves",
     "draw_learning_curve",
@@ -433,6 +435,40 @@ def draw_mean_bg_grid(panels: Mapping[str, ArrayLike], title: str, *, ncols: int
     return figure
 
 
+def agp_window(
+    minutes_total: int, start_clock_min: int = 0, minutes_per_day: int = 1440
+) -> tuple[np.ndarray, np.ndarray]:
+    """The minutes of an episode that the AGP shows, and their clock times.
+
+    An episode of ``minutes_total`` minutes that starts at clock minute ``start_clock_min``
+    (apsim's episodes start at 00:00) is shown over its last ``minutes_per_day`` minutes, so
+    that each clock time appears once and a longer episode's artificial steady start is
+    left out; a shorter episode is shown whole. Returns ``(index,
+    clock)``: the episode minutes, ascending, and each one's minute of the day in
+    ``[0, minutes_per_day)``. For a 2160-minute episode: minutes 720..2159 at clock minutes
+    720..1439 and then 0..719 (12:00 on day 1 to 12:00 on day 2).
+    """
+    n, mpd = operator.index(minutes_total), operator.index(minutes_per_day)
+    if n < 1 or mpd < 1:
+        raise ValueError(f"minutes_total and minutes_per_day must be >= 1, got {n} and {mpd}")
+    index = np.arange(max(0, n - mpd), n)
+    return index, (operator.index(start_clock_min) + index) % mpd
+
+
+def agp_window_text(minutes_total: int, start_clock_min: int = 0) -> str:
+    """:func:`agp_window` of a day of 1440 minutes in words, e.g. "last 24 h of each episode
+    (12:00 day 1 to 12:00 day 2)" for 2160 minutes, or "all of each episode (00:00 day 1
+    to 10:00 day 1)" for 600."""
+    index, _ = agp_window(minutes_total, start_clock_min)
+
+    def clock(minute: int) -> str:
+        day, of_day = divmod(start_clock_min + minute, 1440)
+        return f"{of_day // 60:02d}:{of_day % 60:02d} day {day + 1}"
+
+    span = f"{clock(int(index[0]))} to {clock(int(index[-1]) + 1)}"
+    return f"last 24 h of each episode ({span})" if index[0] > 0 else f"all of each episode ({span})"
+
+
 def _agp_percentiles(
     bg: np.ndarray, minutes_per_day: int, bin_minutes: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -470,11 +506,14 @@ def draw_agp(
     """Ambulatory glucose profile (AGP) per label, over the time of day.
 
     ``panels`` maps a label to plasma glucose of shape (n_episodes, n_minutes) in mg/dL,
-    column j being minute j from the episode start (taken as midnight). Every reading is
-    folded onto its time of day, ``j % minutes_per_day``, and pooled with all episodes and
-    days into time-of-day bins of ``bin_minutes`` (15 min by default, as AGP reports bin
-    their data; 1 gives one bin per minute, which must divide ``minutes_per_day``). Per
-    bin the 5th, 25th, 50th, 75th and 95th percentiles are drawn at the bin centre: a light
+    column j being minute j from the episode start (taken as midnight). Only the last
+    ``minutes_per_day`` minutes of each episode are drawn (all of a shorter one, see
+    :func:`agp_window`), each reading at its time of day, so that every clock time holds at
+    most one reading per episode: a 36-hour episode is shown from 12:00 on day 1 to 12:00 on
+    day 2, without its steady start. The readings of all episodes are pooled into
+    time-of-day bins of ``bin_minutes`` (15 min by default, as AGP reports bin their data;
+    1 gives one bin per minute, which must divide ``minutes_per_day``). Per bin the 5th,
+    25th, 50th, 75th and 95th percentiles are drawn at the bin centre: a light
     5-95 % band, a darker 25-75 % band and the median line. Dashed lines mark 70 and
     180 mg/dL; the x axis is the time of day in h (0-24 for 1440 min/day); panels share
     their axes, in a grid of ``ncols`` columns (as :func:`draw_mean_bg_grid`). With no
@@ -499,7 +538,10 @@ def draw_agp(
 
     figure, axes = _panel_grid(len(data), title, ncols)
     for k, (ax, (label, bg)) in enumerate(zip(axes.flat, data.items())):
-        centres, (p5, p25, p50, p75, p95) = _agp_percentiles(bg, mpd, width)
+        index, clock = agp_window(bg.shape[1], 0, mpd)
+        day = np.full((bg.shape[0], mpd), np.nan)
+        day[:, clock] = bg[:, index]
+        centres, (p5, p25, p50, p75, p95) = _agp_percentiles(day, mpd, width)
         hours = centres / 60.0
         first = k == 0
         _glucose_guides(ax, band=False, label=first)

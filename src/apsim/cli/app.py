@@ -13,7 +13,7 @@ import typer
 
 from apsim import __version__
 from apsim.cli import algos, evaluate, experiment, report, scenario, train
-from apsim.plugins import PluginManager, collect_algorithms, collect_rewards
+from apsim.plugins import PluginManager, collect_algorithms, collect_guards, collect_rewards
 
 
 class Context:
@@ -23,6 +23,7 @@ class Context:
         self.pm = pm
         self.algorithms = collect_algorithms(pm)
         self.rewards = collect_rewards(pm)
+        self.guards = collect_guards(pm)
 
     def warn(self) -> None:
         for line in self.pm.warnings:
@@ -41,7 +42,7 @@ def _version(value: bool) -> None:
 
 
 def build_app(pm: PluginManager) -> typer.Typer:
-    """The typer application over the algorithms and rewards that ``pm`` provides."""
+    """The typer application over the algorithms, rewards and guards that ``pm`` provides."""
     ctx = Context(pm)
     app = typer.Typer(
         name="apsim",

@@ -12,7 +12,8 @@ from rich.console import Console
 from rich.table import Table
 
 from apsim.cli.errors import reported_errors
-from apsim.cli.scenario import check_reward
+from apsim.cli.overrides import parse_assignments, validated_config
+from apsim.cli.scenario import checked_scenario
 from apsim.errors import InputError
 from apsim.plugins import plugin_versions
 from apsim.scenario import load_scenario
@@ -20,22 +21,26 @@ from apsim.runs.trained import load_trained_policy
 
 SHOWN = ("tir_mean_trace", "tar_mean_trace", "tbr_mean_trace", "mu", "sigma", "tir_14", "tbr_14",
          "tir_mean", "tbr70_mean", "tbr54_mean", "cv_mean", "lbgi_mean", "hbgi_mean", "tdi_U_day_mean",
-         "severe_hypo_episodes", "hypo70_events", "hypo54_events")
+         "severe_hypo_episodes", "hypo70_events", "hypo54_events", "guarded_minutes")
 
 
-def load_policy(ctx, algo: str | None, run: Path | None, scenario: str | None, seed: int):
+def load_policy(ctx, algo: str | None, run: Path | None, scenario: str | None, seed: int,
+                settings: dict | None = None):
     """(name, policy, algo config record, evaluation scenario, training seed) for --algo or --run.
 
     A trained policy is rebuilt on the scenario it was trained on; it is evaluated on that
-    scenario unless ``--scenario`` names another.
+    scenario unless ``--scenario`` names another. ``settings`` (``--set``) configure a
+    baseline given by ``--algo``; a trained run keeps the config it was trained with.
     """
     if (algo is None) == (run is None):
         raise InputError("give exactly one of --algo NAME or --run DIR")
+    if settings and run is not None:
+        raise InputError("--set configures a baseline given by --algo; a trained run keeps its own config")
     if algo is not None:
         spec = ctx.algorithms.get(algo)
         if spec.kind == "learning":
             raise InputError(f"algorithm {algo!r} learns; train it first (apsim train --algo {algo}) and evaluate with --run DIR")
-        config = spec.make_config()
+        config = validated_config(spec.config, settings or {})
         s = load_scenario(scenario)
         return spec.name, spec.factory(config, s, seed), config.model_dump(mode="json"), s, None
     spec, policy, config, trained_on, record = load_trained_policy(ctx.algorithms, run)
@@ -69,18 +74,21 @@ def add_commands(app: typer.Typer, ctx) -> None:
         out: Path = typer.Option(None, "--out", help="Output directory (default runs/<algo>-seed<N>/ or <run>/eval-seed<N>)."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Write into a non-empty output directory."),
         as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+        guard: str = typer.Option(None, "--guard", help="Evaluate the policy behind this guard (e.g. lgs), or none to turn off the scenario's or the run's guard."),
+        set_: list[str] = typer.Option(None, "--set", help="Configure a baseline given by --algo: key=value (repeatable), e.g. --set horizon_min=240."),
     ) -> None:
         """Evaluate a policy greedily on fixed evaluation episodes; write CSVs and figures."""
         from apsim.runs.evaluation import evaluate_run
 
         with reported_errors():
-            name, policy, config, s, train_seed = load_policy(ctx, algo, run, scenario, seed)
+            name, policy, config, s, train_seed = load_policy(ctx, algo, run, scenario, seed, parse_assignments(set_))
             if skip_bolus is not None or skip_mode is not None:
                 s = s.with_bolus_skipping(skip_bolus, skip_mode)
-            check_reward(s, ctx.rewards)
+            s = checked_scenario(s, ctx, guard)
             if out is None:
                 suffix = f"-skip{skip_bolus:g}" if skip_bolus is not None else ""
                 suffix += f"-{skip_mode}" if skip_mode is not None else ""
+                suffix += f"-guard-{guard}" if guard is not None else ""
                 target = Path(run) / f"eval-seed{seed}{suffix}" if run is not None else Path("runs") / f"{name}-seed{seed}{suffix}"
             else:
                 target = out
@@ -88,5 +96,6 @@ def add_commands(app: typer.Typer, ctx) -> None:
             summary = evaluate_run(
                 policy, name, config, s, episodes=episodes, seed=seed, out=target, overwrite=overwrite,
                 run=run, plugin_versions=plugin_versions(ctx.pm), train_seed=train_seed, rewards=ctx.rewards,
+                guards=ctx.guards,
             )
             print_summary(summary, as_json, time.perf_counter() - started, target)

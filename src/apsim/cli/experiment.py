@@ -80,7 +80,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
             try:
                 outcomes = run_experiment(experiment, scenario, ctx.algorithms, target, jobs=jobs, display=display,
                                           plugin_versions=plugin_versions(ctx.pm), rewards=ctx.rewards,
-                                          overwrite=overwrite)
+                                          overwrite=overwrite, guards=ctx.guards)
             finally:
                 display.stop()
             failed = [o for o in outcomes if not o.ok]

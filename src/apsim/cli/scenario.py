@@ -9,6 +9,7 @@ import typer
 import yaml
 
 from apsim.cli.errors import reported_errors
+from apsim.envs.guards import resolve_guard
 from apsim.errors import InputError
 from apsim.scenario import Scenario, load_scenario
 
@@ -18,13 +19,23 @@ def describe(s: Scenario) -> str:
     return (
         f"{s.name}: valid scenario; {s.duration_min} min ({s.n_steps} steps of {s.control.step_min} min), "
         f"{s.patient.weight_kg:g} kg, {len(s.meals.daily)} daily meals, skip_prob {s.bolus.skip_prob:g}, "
-        f"sensor {s.sensor.kind}, {len(s.control.actions)} actions, reward {s.reward.kind}"
+        f"sensor {s.sensor.kind}, {len(s.control.actions)} actions, reward {s.reward.kind}, "
+        f"guard {'none' if s.guard is None else s.guard.kind}"
     )
 
 
 def check_reward(s: Scenario, rewards) -> None:
     if s.reward.kind not in rewards:
         raise InputError(f"• reward.kind: unknown reward {s.reward.kind!r}; known rewards: {', '.join(rewards.names())}")
+
+
+def checked_scenario(s: Scenario, ctx, guard: str | None = None) -> Scenario:
+    """``s`` checked against the plugins: its reward is known, its guard (``guard`` when given,
+    from ``--guard NAME|none``) is known and its options valid, written out in full."""
+    if guard is not None:
+        s = s.with_guard(guard)
+    check_reward(s, ctx.rewards)
+    return resolve_guard(s, ctx.guards)
 
 
 def add_commands(app: typer.Typer, ctx) -> None:
@@ -35,8 +46,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
     def validate(file: Path = typer.Argument(..., help="A scenario file (YAML or TOML).")) -> None:
         """Check a scenario file; print a summary, or one line per problem (exit 2)."""
         with reported_errors():
-            s = load_scenario(file)
-            check_reward(s, ctx.rewards)
+            s = checked_scenario(load_scenario(file), ctx)
             print(describe(s))
 
     @group.command("show")
@@ -46,8 +56,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
     ) -> None:
         """Print a scenario fully resolved: every field, defaults included."""
         with reported_errors():
-            s = load_scenario(name)
-            check_reward(s, ctx.rewards)
+            s = checked_scenario(load_scenario(name), ctx)
             data = s.model_dump(mode="json")
             if as_json:
                 print(json.dumps(data, indent=2))

@@ -12,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from apsim.cli.errors import reported_errors
 from apsim.cli.overrides import parse_assignments, validated_config
-from apsim.cli.scenario import check_reward
+from apsim.cli.scenario import checked_scenario
 from apsim.errors import InputError
 from apsim.plugins import plugin_versions
 from apsim.resources import check_threads
@@ -72,6 +72,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
         checkpoint_every: int = typer.Option(CHECKPOINT_EVERY, "--checkpoint-every", min=1, help="Steps between checkpoints."),
         eval_every: int = typer.Option(EVAL_EVERY, "--eval-every", min=0, help="Steps between greedy evaluations on 5 fixed episodes, written to eval_curve.csv (0: none)."),
         threads: int = typer.Option(1, "--threads", min=1, help="Torch threads, at most the machine's cores (1 keeps results independent of the machine)."),
+        guard: str = typer.Option(None, "--guard", help="Train on the system guarded by this guard (e.g. lgs), or none to turn off the scenario's guard."),
     ) -> None:
         """Train an agent; write config.json, model.pt and the learning curve (one run directory per seed)."""
         from apsim.agents.loop import configure_torch
@@ -80,8 +81,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
             spec = ctx.algorithms.get(algo)
             config = validated_config(spec.config, parse_assignments(set_))
             group = parse_seeds(seeds, seed)
-            s = load_scenario(scenario)
-            check_reward(s, ctx.rewards)
+            s = checked_scenario(load_scenario(scenario), ctx, guard)
             configure_torch(check_threads(threads))
             if seeds is None:
                 targets = [out or Path("runs") / f"{spec.name}-seed{group[0]}"]
@@ -92,7 +92,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
                 outcomes = train_group(
                     spec, config, s, steps=steps, seeds=group, outs=targets, resume=resume,
                     checkpoint_every=checkpoint_every, plugin_versions=plugin_versions(ctx.pm), progress=bar,
-                    rewards=ctx.rewards, eval_every=eval_every or None,
+                    rewards=ctx.rewards, eval_every=eval_every or None, guards=ctx.guards,
                 )
             episodes = ", ".join(str(o.episodes) for o in outcomes)
             print(f"trained {spec.name} for {steps} steps ({episodes} episodes) in {outcomes[0].seconds:.1f} s",

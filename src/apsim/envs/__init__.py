@@ -7,6 +7,7 @@ N patients in one array computation.
 
 from apsim.envs.closed_loop import ClosedLoop
 from apsim.envs.core import EnvCore, resolve_scenario
+from apsim.envs.guards import Guard, GuardRegistry, builtin_guards, resolve_guard
 from apsim.envs.rewards import RewardRegistry, builtin_rewards
 from apsim.envs.t1d import T1DEnv
 from apsim.envs.vector import T1DVectorEnv
@@ -30,10 +31,14 @@ __all__ = [
     "ENV_ID",
     "ClosedLoop",
     "EnvCore",
+    "Guard",
+    "GuardRegistry",
     "RewardRegistry",
     "T1DEnv",
     "T1DVectorEnv",
+    "builtin_guards",
     "builtin_rewards",
     "register",
+    "resolve_guard",
     "resolve_scenario",
 ]

@@ -1,8 +1,10 @@
-"""The batched closed loop: n patients, their meals, sensor and pump, one control step at a time.
+"""The batched closed loop: n patients, their meals, sensor, pump and guard, one control step at a time.
 
 This is the engine under both the single and the vector environment and under evaluation.
 Each patient runs its own episode clock (they may be reset at different times), but all are
-advanced together, in one call of the compiled simulator per control step.
+advanced together, in one call of the compiled simulator per control step. With a guard
+(:mod:`apsim.envs.guards`) the step is simulated minute by minute instead, the guard choosing
+each minute's delivered rate from the CGM readings so far.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from apsim.envs.guards import Guard
 from apsim.envs.observation import ObservationExtras
 from apsim.episode import Sensor, clip_basal, meal_inputs, sample_cgm_noise, sample_meal_plan
 from apsim.scenario.models import Scenario
@@ -20,11 +23,13 @@ from apsim.sim import PatientParameters, Simulator
 @dataclass
 class StepReadings:
     """What one control step produced, each (n, step_min): plasma glucose and CGM [mg/dL]
-    at the end of each minute of the step, and the basal rate delivered [mU/min], (n,)."""
+    at the end of each minute of the step, the basal rate delivered [mU/min] averaged over the
+    step, (n,), and whether a guard overrode the requested rate in each minute."""
 
     bg_mgdl: np.ndarray
     cgm_mgdl: np.ndarray
     basal_mU_min: np.ndarray
+    guarded: np.ndarray
 
 
 class ClosedLoop:
@@ -32,10 +37,11 @@ class ClosedLoop:
 
     With ``record=True`` it keeps the full per-minute trajectories of the current episodes
     (:attr:`trajectory`), as written to ``bg.csv``: plasma glucose at minute t, and the
-    inputs held over [t, t+1).
+    inputs held over [t, t+1) (``guarded``: 1 where the guard overrode the policy's rate).
+    ``guard`` is the scenario's guard, built by the caller (None: off).
     """
 
-    def __init__(self, scenario: Scenario, n: int, record: bool = False):
+    def __init__(self, scenario: Scenario, n: int, record: bool = False, guard: Guard | None = None):
         self.scenario = scenario
         self.n = n
         self.step_min = scenario.control.step_min
@@ -45,6 +51,7 @@ class ClosedLoop:
         self.b_star = self.sim.b_star
         self.sensor = Sensor(scenario.sensor.kind, n)
         self.record = record
+        self.guard = guard
         d = self.duration
         self.carbs = np.zeros((n, d))
         self.bolus = np.zeros((n, d))
@@ -56,7 +63,8 @@ class ClosedLoop:
         self.extras = ObservationExtras(scenario, n) if scenario.control.observe.extras else None
         if record:
             self.trajectory = {
-                name: np.zeros((n, d)) for name in ("bg_mgdl", "basal_mU_min", "bolus_mU", "carbs_g", "cgm_mgdl")
+                name: np.zeros((n, d))
+                for name in ("bg_mgdl", "basal_mU_min", "bolus_mU", "carbs_g", "cgm_mgdl", "guarded")
             }
         self._rows = np.arange(n)[:, None]
         self._offsets = np.arange(self.step_min)
@@ -87,6 +95,8 @@ class ClosedLoop:
         self.rate_history[index] = self.b_star[index, None]
         if self.extras is not None:
             self.extras.reset(index)
+        if self.guard is not None:
+            self.guard.reset(index, cgm0, self.b_star[index])
         if self.record:
             for name, values in self.trajectory.items():
                 values[index] = 0.0
@@ -111,16 +121,38 @@ class ClosedLoop:
             raise RuntimeError("step() past the end of an episode; reset the patient first")
         carbs = self.carbs[self._rows, minutes]
         bolus = self.bolus[self._rows, minutes]
-        bg = self.sim.advance(carbs, basal[:, None] + bolus)
-        cgm = self.sensor.read(bg, minutes + 1, self.noise)
+        if self.guard is None:
+            delivered = basal[:, None]
+            bg = self.sim.advance(carbs, delivered + bolus)
+            cgm = self.sensor.read(bg, minutes + 1, self.noise)
+            guarded = np.zeros(minutes.shape, dtype=bool)
+        else:
+            delivered, bg, cgm = self._guarded_step(basal, minutes, carbs, bolus)
+            guarded = delivered != basal[:, None]
+        mean_rate = delivered[:, 0] if delivered.shape[1] == 1 else delivered.mean(axis=1)
         if self.extras is not None:
-            self.extras.record(minutes, basal, bolus, self.b_star)
+            self.extras.record(minutes, delivered, bolus, self.b_star)
         if self.record:
-            self._record(minutes, basal, bolus, carbs, bg, cgm)
+            self._record(minutes, delivered, bolus, carbs, bg, cgm, guarded)
         self.minute += self.step_min
         self._roll(self.cgm_history, cgm)
-        self._roll(self.rate_history, basal[:, None])
-        return StepReadings(bg, cgm, basal)
+        self._roll(self.rate_history, mean_rate[:, None])
+        return StepReadings(bg, cgm, mean_rate, guarded)
+
+    def _guarded_step(self, basal, minutes, carbs, bolus):
+        """One control step minute by minute, the guard setting each minute's rate from the
+        readings so far. Returns the delivered rates, plasma glucose and CGM, each (n, m)."""
+        delivered = np.empty(minutes.shape)
+        bg = np.empty(minutes.shape)
+        cgm = np.empty(minutes.shape)
+        max_basal = self.scenario.pump.max_basal_mU_min
+        for j in range(minutes.shape[1]):
+            minute = slice(j, j + 1)
+            delivered[:, j] = clip_basal(self.guard.rate(basal), max_basal)
+            self.sim.advance(carbs[:, minute], delivered[:, minute] + bolus[:, minute], out=bg[:, minute])
+            cgm[:, minute] = self.sensor.read(bg[:, minute], minutes[:, minute] + 1, self.noise)
+            self.guard.observe(cgm[:, j])
+        return delivered, bg, cgm
 
     @staticmethod
     def _roll(history: np.ndarray, new: np.ndarray) -> None:
@@ -134,9 +166,10 @@ class ClosedLoop:
             history[:, :-k] = history[:, k:]
             history[:, -k:] = new
 
-    def _record(self, minutes, basal, bolus, carbs, bg, cgm) -> None:
+    def _record(self, minutes, delivered, bolus, carbs, bg, cgm, guarded) -> None:
         t = self.trajectory
-        t["basal_mU_min"][self._rows, minutes] = basal[:, None]
+        t["basal_mU_min"][self._rows, minutes] = delivered
+        t["guarded"][self._rows, minutes] = guarded
         t["bolus_mU"][self._rows, minutes] = bolus
         t["carbs_g"][self._rows, minutes] = carbs
         after = minutes + 1
@@ -160,6 +193,8 @@ class ClosedLoop:
             state["noise"] = self.noise.copy()
         if self.extras is not None:
             state["extras"] = self.extras.get_state()
+        if self.guard is not None:
+            state["guard"] = self.guard.get_state()
         return state
 
     def set_state(self, state: dict) -> None:
@@ -171,3 +206,5 @@ class ClosedLoop:
         self.sensor.set_state({k: np.asarray(v) for k, v in state["sensor"].items()})
         if self.extras is not None:
             self.extras.set_state(state["extras"])
+        if self.guard is not None:
+            self.guard.set_state(state["guard"])

@@ -7,7 +7,8 @@ The reward is the named reward of the step's CGM readings, replaced by the penal
 is set) when the reading at the end of the step is outside ``range_mgdl``. In training mode
 ``reward.terminate`` ends an episode when that reading leaves ``range_mgdl``
 (``out_of_range``) or ``extreme_mgdl`` (``extreme``), or never. Evaluation mode never
-terminates early.
+terminates early. The scenario's guard (``guard:``; looked up in ``guards``, the built-ins by
+default) acts between the policy's rate and the pump, every minute.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from apsim.envs.closed_loop import ClosedLoop
+from apsim.envs.guards import GuardRegistry, make_guard
 from apsim.envs.observation import observation_bounds
 from apsim.envs.rewards import RewardRegistry, builtin_rewards
 from apsim.errors import InputError
@@ -52,6 +54,7 @@ class EnvCore:
         action_mode: ActionMode = "discrete",
         rewards: RewardRegistry | None = None,
         record: bool = False,
+        guards: GuardRegistry | None = None,
     ):
         if mode not in ("train", "eval"):
             raise InputError(f"mode must be 'train' or 'eval', not {mode!r}")
@@ -61,7 +64,7 @@ class EnvCore:
         self.mode = mode
         self.action_mode = action_mode
         self.reward_fn = (rewards if rewards is not None else builtin_rewards()).get(self.scenario.reward.kind)
-        self.loop = ClosedLoop(self.scenario, n, record=record)
+        self.loop = ClosedLoop(self.scenario, n, record=record, guard=make_guard(self.scenario.guard, n, guards))
         self.multipliers = np.asarray(self.scenario.control.actions, dtype=np.float64)
         self.steps = np.zeros(n, dtype=np.int64)
         self._termination_range = self.scenario.reward.termination_range_mgdl if mode == "train" else None

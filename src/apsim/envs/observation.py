@@ -125,10 +125,11 @@ class ObservationExtras:
 
     def record(self, minutes: np.ndarray, basal_mU_min: np.ndarray, bolus_mU: np.ndarray,
                b_star: np.ndarray) -> None:
-        """One step's deliveries: ``minutes`` (n, m) covered, basal (n,), boluses (n, m) [mU]."""
+        """One step's deliveries: ``minutes`` (n, m) covered, basal rates [mU/min] (n, 1) held
+        over the step or (n, m) per minute, boluses (n, m) [mU]."""
         rows = np.arange(self.n)[:, None]
         if self.excess is not None:
-            self.excess[rows, minutes] = (basal_mU_min - b_star)[:, None] + bolus_mU
+            self.excess[rows, minutes] = (basal_mU_min - b_star[:, None]) + bolus_mU
         given = bolus_mU > 0
         any_given = given.any(axis=1)
         if any_given.any():

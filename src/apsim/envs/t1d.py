@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from apsim.envs.core import ActionMode, EnvCore, Mode
+from apsim.envs.guards import GuardRegistry
 from apsim.envs.rewards import RewardRegistry
 from apsim.scenario import Scenario
 
@@ -22,10 +23,12 @@ class T1DEnv(gym.Env):
     default), ``mode`` (``"train"`` terminates on an out-of-range step when the scenario's
     reward says so; ``"eval"`` always runs the full episode), ``action_mode``
     (``"discrete"`` multiples of b*, or ``"rate"``, a basal rate in mU/min) and ``rewards``
-    (a reward registry, e.g. the plugin manager's; the built-in rewards when None).
+    (a reward registry, e.g. the plugin manager's; the built-in rewards when None) and
+    ``guards`` (likewise, for the scenario's guard).
 
     ``info`` carries the optimal basal rate ``b_star`` [mU/min], the episode ``minute``, and
-    after a step the plasma glucose ``bg_mgdl`` at its end and the delivered ``basal_mU_min``.
+    after a step the plasma glucose ``bg_mgdl`` at its end, the delivered ``basal_mU_min``
+    (the step's mean) and ``guarded_minutes``, the minutes in which the guard overrode it.
     """
 
     metadata = {"render_modes": []}
@@ -36,8 +39,9 @@ class T1DEnv(gym.Env):
         mode: Mode = "train",
         action_mode: ActionMode = "discrete",
         rewards: RewardRegistry | None = None,
+        guards: GuardRegistry | None = None,
     ):
-        self.core = EnvCore(scenario, 1, mode=mode, action_mode=action_mode, rewards=rewards)
+        self.core = EnvCore(scenario, 1, mode=mode, action_mode=action_mode, rewards=rewards, guards=guards)
         self.scenario = self.core.scenario
         self.observation_space = self.core.single_observation_space
         self.action_space = self.core.single_action_space
@@ -54,5 +58,6 @@ class T1DEnv(gym.Env):
             "minute": int(self.core.loop.minute[0]),
             "bg_mgdl": float(readings.bg_mgdl[0, -1]),
             "basal_mU_min": float(readings.basal_mU_min[0]),
+            "guarded_minutes": int(readings.guarded[0].sum()),
         }
         return self.core.loop.observation()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info

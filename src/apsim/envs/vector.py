@@ -17,6 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from apsim.envs.core import ActionMode, EnvCore, Mode
+from apsim.envs.guards import GuardRegistry
 from apsim.envs.rewards import RewardRegistry
 from apsim.scenario import Scenario
 
@@ -34,11 +35,13 @@ class T1DVectorEnv(VectorEnv):
         action_mode: ActionMode = "discrete",
         rewards: RewardRegistry | None = None,
         record: bool = False,
+        guards: GuardRegistry | None = None,
     ):
         if num_envs < 1:
             raise ValueError("num_envs must be at least 1")
         self.num_envs = num_envs
-        self.core = EnvCore(scenario, num_envs, mode=mode, action_mode=action_mode, rewards=rewards, record=record)
+        self.core = EnvCore(scenario, num_envs, mode=mode, action_mode=action_mode, rewards=rewards, record=record,
+                            guards=guards)
         self.scenario = self.core.scenario
         self.single_observation_space = self.core.single_observation_space
         self.single_action_space = self.core.single_action_space
@@ -64,6 +67,7 @@ class T1DVectorEnv(VectorEnv):
         infos: dict[str, Any] = {
             "bg_mgdl": readings.bg_mgdl[:, -1].copy(),
             "basal_mU_min": readings.basal_mU_min.copy(),
+            "guarded_minutes": readings.guarded.sum(axis=1),
         }
         obs = self.core.loop.observation()
         done = terminated | truncated

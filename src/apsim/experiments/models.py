@@ -31,7 +31,8 @@ class _Strict(BaseModel):
 
 
 class Overrides(_Strict):
-    """Hyperparameters for every learning algorithm (``all``) and per algorithm (``per_algo``)."""
+    """Hyperparameters for every learning algorithm (``all``) and per algorithm (``per_algo``,
+    which also configures baselines such as ``oracle``)."""
 
     all: dict[str, Any] = Field(default_factory=dict)
     per_algo: dict[str, dict[str, Any]] = Field(default_factory=dict)

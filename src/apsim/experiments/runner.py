@@ -40,6 +40,7 @@ from pydantic import ValidationError
 from apsim.artifacts.io import write_json
 from apsim.errors import ApsimError, InputError
 from apsim.inputs import read_json
+from apsim.envs.guards import resolve_guard
 from apsim.experiments.models import Experiment, arm_scenarios
 from apsim.policy import AlgorithmRegistry
 from apsim.runs.evaluation import evaluation_record
@@ -116,7 +117,7 @@ def expected_evaluation(run: Run, experiment: Experiment, scenario: Scenario, sk
 
 
 def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmRegistry, out: Path, *,
-              overwrite: bool = False) -> list[Job]:
+              overwrite: bool = False, guards: Any = None) -> list[Job]:
     """The jobs of ``experiment``: one per algorithm, holding a run per seed.
 
     Unknown algorithms and invalid overrides are InputErrors. So is a finished or interrupted
@@ -125,14 +126,14 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
     a training is planned to be replaced instead.
     """
     problems, stale, jobs = [], [], []
-    arms = arm_scenarios(experiment, scenario)
+    arms = {arm: resolve_guard(arm_scenario, guards) for arm, arm_scenario in arm_scenarios(experiment, scenario).items()}
     for algo in experiment.algorithms:
         try:
             spec = registry.get(algo)
         except InputError as err:
             problems.extend(f"• algorithms: {p}" for p in err.problems)
             continue
-        values = experiment.overrides.for_algo(algo) if spec.kind == "learning" else {}
+        values = experiment.overrides.for_algo(algo) if spec.kind == "learning" else experiment.overrides.per_algo.get(algo, {})
         try:
             config_model = spec.config.model_validate(values)
         except ValidationError as err:
@@ -189,7 +190,7 @@ def _plan_run(experiment: Experiment, arm: str | None, scenario: Scenario, spec,
 
 
 def _train_job(job: Job, spec, config, scenario: Scenario, experiment: Experiment, registry: AlgorithmRegistry,
-               versions, rewards, report, skipped: list[str], notes: list[str]) -> list[tuple[Run, Any, dict]]:
+               versions, rewards, guards, report, skipped: list[str], notes: list[str]) -> list[tuple[Run, Any, dict]]:
     """Train the job's runs that need it, together; (run, policy, config record) of every run.
 
     Runs are grouped by what they need (a fresh start, a resume, a replacement), and each
@@ -217,7 +218,7 @@ def _train_job(job: Job, spec, config, scenario: Scenario, experiment: Experimen
         if members:
             train_group(spec, config, scenario, steps=experiment.steps, seeds=[r.seed for r in members],
                         outs=[r.train_dir for r in members], resume=mode == "resume", overwrite=mode == "replace",
-                        plugin_versions=versions, progress=report, rewards=rewards)
+                        plugin_versions=versions, progress=report, rewards=rewards, guards=guards)
     trained = []
     for run in job.runs:
         _, policy, config_record, _, _ = load_trained_policy(registry, run.train_dir)
@@ -269,25 +270,26 @@ def _run_in_worker(job: Job, scenario_data: dict, experiment_data: dict, index: 
 
 def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: AlgorithmRegistry | None = None,
             queue: Any = None, index: int = 0, versions: dict[str, str] | None = None,
-            rewards: Any = None) -> JobOutcome:
+            rewards: Any = None, guards: Any = None) -> JobOutcome:
     """Train (or resume, or skip) and evaluate one job; never raises.
 
-    ``versions`` and ``rewards`` are the plugin versions recorded with the runs and the reward
-    registry when ``registry`` is given (a worker process without a registry builds its own
-    plugin manager and takes all three from it).
+    ``versions``, ``rewards`` and ``guards`` are the plugin versions recorded with the runs and
+    the reward and guard registries when ``registry`` is given (a worker process without a
+    registry builds its own plugin manager and takes all four from it).
     """
     started = time.perf_counter()
     skipped: list[str] = []
     notes: list[str] = []
     try:
         from apsim.agents.loop import configure_torch
-        from apsim.plugins import collect_algorithms, collect_rewards, make_plugin_manager, plugin_versions
+        from apsim.plugins import collect_algorithms, collect_guards, collect_rewards, make_plugin_manager, plugin_versions
         from apsim.runs.evaluation import evaluate_run
 
         configure_torch(1)
         if registry is None:
             pm = make_plugin_manager()
             registry, rewards, versions = collect_algorithms(pm), collect_rewards(pm), plugin_versions(pm)
+            guards = collect_guards(pm)
         experiment = Experiment.model_validate(experiment_data)
         scenario = Scenario.model_validate(job.scenario if job.scenario is not None else scenario_data)
         spec = registry.get(job.algo)
@@ -297,7 +299,7 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
             if queue is not None:
                 queue.put((index, steps))
 
-        policies = _train_job(job, spec, config, scenario, experiment, registry, versions, rewards, report,
+        policies = _train_job(job, spec, config, scenario, experiment, registry, versions, rewards, guards, report,
                               skipped, notes)
         for run, policy, config_record in policies:
             targets = [(experiment.evaluation.seed, "evaluation", run.evaluations),
@@ -312,7 +314,8 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
                         notes.append(f"re-evaluated ({kind}) {run.label} skip {skip_prob:g}: configuration changed")
                     evaluate_run(policy, run.algo, config_record, scenario.with_skip_prob(skip_prob),
                                  episodes=experiment.evaluation.episodes, seed=seed, out=eval_dir, overwrite=True,
-                                 run=run.train_dir, plugin_versions=versions, train_seed=run.seed, rewards=rewards)
+                                 run=run.train_dir, plugin_versions=versions, train_seed=run.seed, rewards=rewards,
+                                 guards=guards)
         if queue is not None:
             queue.put((index, experiment.steps))
         return JobOutcome(job, True, seconds=time.perf_counter() - started, skipped=skipped, notes=notes)
@@ -356,7 +359,7 @@ def check_output_dir(out: Path, experiment: Experiment, *, overwrite: bool = Fal
 def run_experiment(experiment: Experiment, scenario: Scenario, registry: AlgorithmRegistry, out: Path, *,
                    jobs: int = 1, display: Any = None, use_processes: bool | None = None,
                    plugin_versions: dict[str, str] | None = None, rewards: Any = None,
-                   overwrite: bool = False) -> list[JobOutcome]:
+                   overwrite: bool = False, guards: Any = None) -> list[JobOutcome]:
     """Run every job, ``jobs`` at a time in worker processes (in-process when ``jobs`` is 1).
 
     ``display`` (optional) gets ``start(jobs)``, ``update(index, steps)`` and
@@ -365,7 +368,8 @@ def run_experiment(experiment: Experiment, scenario: Scenario, registry: Algorit
     """
     out = Path(out)
     check_output_dir(out, experiment, overwrite=overwrite)
-    planned = plan_jobs(experiment, scenario, registry, out, overwrite=overwrite)  # bad input fails before writing
+    scenario = resolve_guard(scenario, guards)
+    planned = plan_jobs(experiment, scenario, registry, out, overwrite=overwrite, guards=guards)  # bad input fails before writing
     experiment_dir = RunDir(out)
     experiment_dir.prepare(overwrite=True)
     with experiment_dir.lock():
@@ -388,7 +392,7 @@ def run_experiment(experiment: Experiment, scenario: Scenario, registry: Algorit
             queue = _LocalQueue(display)
             for i, job in enumerate(planned):
                 outcome = run_job(job, scenario_data, experiment_data, registry, queue, i, versions=plugin_versions,
-                                  rewards=rewards)
+                                  rewards=rewards, guards=guards)
                 outcomes.append(outcome)
                 if display is not None:
                     display.finish(i, outcome)

@@ -1,10 +1,11 @@
-"""apsim's plugin system (pluggy): hooks, the manager factory, and the algorithm registry."""
+"""apsim's plugin system (pluggy): hooks, the manager factory, and the registries of algorithms, rewards and guards."""
 
 from apsim.plugins.hookspecs import PROJECT_NAME, hookimpl, hookspec
 from apsim.plugins.manager import (
     AUTOLOAD_ENV,
     PluginManager,
     collect_algorithms,
+    collect_guards,
     collect_rewards,
     make_plugin_manager,
     plugin_versions,
@@ -18,6 +19,7 @@ __all__ = [
     "AlgorithmSpec",
     "PluginManager",
     "collect_algorithms",
+    "collect_guards",
     "collect_rewards",
     "hookimpl",
     "hookspec",

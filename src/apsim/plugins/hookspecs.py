@@ -37,3 +37,14 @@ def register_rewards(register) -> None:
     get (default None: unbounded); C51's support is derived from them, so a reward without
     bounds needs explicit ``v_min``/``v_max`` for the distributional presets.
     """
+
+
+@hookspec
+def register_guards(register) -> None:
+    """Register safety guards by calling ``register(name, factory, config, summary)``.
+
+    ``factory(options, n)`` returns an :class:`apsim.envs.guards.Guard` for n patients, with
+    ``options`` an instance of ``config``, a pydantic model class (``extra="forbid"``) whose
+    defaults are the guard's defaults. Scenarios then select it with ``guard: {kind: name,
+    ...options}`` and ``apsim train|evaluate --guard name``.
+    """

@@ -1,4 +1,4 @@
-"""Making the plugin manager, and collecting algorithms and rewards from it.
+"""Making the plugin manager, and collecting algorithms, rewards and guards from it.
 
 There is no global manager: :func:`make_plugin_manager` builds one, so tests can inject a fake
 plugin without installing anything. Entry points of the ``apsim`` group are loaded one by
@@ -16,6 +16,7 @@ from importlib.metadata import entry_points
 import pluggy
 
 from apsim import __version__
+from apsim.envs.guards import GuardRegistry
 from apsim.envs.rewards import RewardRegistry
 from apsim.plugins import hookspecs
 from apsim.policy.registry import AlgorithmRegistry, AlgorithmSpec, check_registration
@@ -152,6 +153,28 @@ def collect_rewards(pm: PluginManager, registry: RewardRegistry | None = None) -
         return register
 
     _call_each(pm, "register_rewards", make_register)
+    return registry
+
+
+def collect_guards(pm: PluginManager, registry: GuardRegistry | None = None) -> GuardRegistry:
+    """Every guard the plugins register (the built-ins come from apsim's own plugin), in a new
+    registry (or added to ``registry``); a bad or duplicate registration is a warning."""
+    registry = GuardRegistry() if registry is None else registry
+
+    def make_register(plugin: object, plugin_name: str):
+        package, _ = pm.origin(plugin)
+
+        def register(name, factory, config, summary=""):
+            if name in registry and registry.spec(name).factory is factory:
+                return
+            try:
+                registry.register(name, factory, config, summary, package)
+            except (ValueError, TypeError) as err:
+                pm.warnings.append(f"plugin {plugin_name!r}: {err}; ignored")
+
+        return register
+
+    _call_each(pm, "register_guards", make_register)
     return registry
 
 

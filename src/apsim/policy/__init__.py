@@ -1,7 +1,8 @@
 """The contract between apsim and its algorithms (SPEC §3-§4; docs/plugins.md).
 
 - :mod:`~apsim.policy.contract`: what a policy is (``Policy``, ``TrainablePolicy``), what it is
-  told about its patients (``Patients``) and what ``apsim train`` hands it (``TrainingSession``);
+  told about its patients (``Patients``), the opt-in clairvoyant contract of reference
+  controllers (``ClairvoyantPolicy``) and what ``apsim train`` hands it (``TrainingSession``);
 - :mod:`~apsim.policy.registry`: the algorithm registry that the plugin hook fills
   (``AlgorithmSpec``, ``AlgorithmRegistry``) and the rules a registration must pass.
 """
@@ -9,12 +10,16 @@
 from apsim.policy.contract import (
     CURVE_COLUMNS,
     EVAL_CURVE_COLUMNS,
+    ClairvoyantPolicy,
+    EpisodeFuture,
     GroupTrainingSession,
     Patients,
+    PlantState,
     Policy,
     TrainablePolicy,
     TrainingSession,
     group_learner,
+    is_clairvoyant,
 )
 from apsim.policy.registry import AlgorithmRegistry, AlgorithmSpec, check_registration
 
@@ -23,11 +28,15 @@ __all__ = [
     "EVAL_CURVE_COLUMNS",
     "AlgorithmRegistry",
     "AlgorithmSpec",
+    "ClairvoyantPolicy",
+    "EpisodeFuture",
     "GroupTrainingSession",
     "Patients",
+    "PlantState",
     "Policy",
     "TrainablePolicy",
     "TrainingSession",
     "check_registration",
     "group_learner",
+    "is_clairvoyant",
 ]

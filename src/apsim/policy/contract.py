@@ -59,6 +59,57 @@ class Policy(Protocol):
         """Basal rates [mU/min], shape (n,), for observations of shape (n, obs_dim)."""
 
 
+@dataclass(frozen=True)
+class EpisodeFuture:
+    """The whole of the current episodes' inputs, per minute, as only a clairvoyant policy sees them.
+
+    ``carbs_g_min`` [g/min] and ``bolus_mU`` [mU, given over that minute] have shape
+    (n, duration_min): column t holds the input over [t, t+1). Boluses are those actually
+    given, so skipped boluses are already zero.
+    """
+
+    carbs_g_min: np.ndarray
+    bolus_mU: np.ndarray
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """The true state of the patients at a decision, as only a clairvoyant policy sees it.
+
+    ``minute`` (n,) is each episode's clock [min since its start]; ``model_state`` (n, 10)
+    the Hovorka state in :data:`apsim.sim.STATE_NAMES` order, in the units named there.
+    """
+
+    minute: np.ndarray
+    model_state: np.ndarray
+
+
+@runtime_checkable
+class ClairvoyantPolicy(Protocol):
+    """An opt-in contract for reference controllers that are not realisable (e.g. ``oracle``).
+
+    Evaluation calls :meth:`reset`, then :meth:`reveal` with the episodes' future inputs, then
+    at every decision :meth:`act_clairvoyant` with the observations and the true plant state.
+    ``apsim train`` refuses such a policy: a controller that sees the future cannot be
+    trained or deployed, only used as a ceiling for the others.
+    """
+
+    def reset(self, patients: Patients) -> None:
+        """Start a batch of episodes with these patients."""
+
+    def reveal(self, future: EpisodeFuture) -> None:
+        """The episodes' inputs from the first minute to the last (called after :meth:`reset`)."""
+
+    def act_clairvoyant(self, observations: np.ndarray, plant: PlantState) -> np.ndarray:
+        """Basal rates [mU/min], shape (n,), knowing the observations and the plant state."""
+
+
+def is_clairvoyant(policy: object) -> bool:
+    """Whether ``policy`` implements :class:`ClairvoyantPolicy` (it has ``reveal`` and
+    ``act_clairvoyant``)."""
+    return callable(getattr(policy, "reveal", None)) and callable(getattr(policy, "act_clairvoyant", None))
+
+
 @dataclass
 class TrainingSession:
     """Everything ``apsim train`` hands a trainable policy.
@@ -73,8 +124,9 @@ class TrainingSession:
       atomically every ``checkpoint_every`` steps (None: no checkpoints), and the one to
       continue from on ``--resume`` (None otherwise);
     - ``progress(steps_done, episodes_done, recent_return)``: cheap progress reports;
-    - ``rewards``: the reward registry of the plugin manager that started the run (pass it
-      to environments you build yourself; ``make_env`` already does);
+    - ``rewards`` and ``guards``: the reward and guard registries of the plugin manager that
+      started the run (pass them to environments you build yourself; ``make_env`` already
+      does, and trains on the guarded system when the scenario has a guard);
     - ``eval_every`` and ``record_evaluation(step, policy)``: every ``eval_every`` env steps
       (None: never), hand the session your current greedy policy (a :class:`Policy`); it is
       run on a few fixed evaluation episodes and recorded in ``eval_curve.csv``. It must not
@@ -91,6 +143,7 @@ class TrainingSession:
     resume_state: dict | None = None
     progress: Callable[[int, int, float], None] = field(default=lambda steps, episodes, ret: None)
     rewards: Any = None
+    guards: Any = None
     eval_every: int | None = None
     record_evaluation: Callable[[int, Any], None] = field(default=lambda step, policy: None)
 

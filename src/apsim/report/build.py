@@ -1,12 +1,15 @@
 """Building a report directory from saved runs (CSV files only, no simulation).
 
 Writes ``comparison.csv`` and ``comparison.md`` (mean ± SD across seeds; rows grouped by
-scenario, i.e. by arm for an experiment with arms, then ``basal`` first; best value of each
-column in bold within a scenario and skip probability), ``paired.csv`` (each algorithm
+scenario, i.e. by arm for an experiment with arms, then the references ``basal`` and
+``oracle`` first; best value of each column in bold within a scenario and skip
+probability, never on the clairvoyant ``oracle``; ``gap_closed``, the share of the
+basal→oracle TIR gap a row closes), ``paired.csv`` (each algorithm, ``oracle`` included,
 against ``basal`` of the same scenario on the same episodes, bootstrap 95 % CI),
 ``learning_curves.png``, ``eval_curves.png`` (the greedy evaluation during training, from
 the training runs that hold ``eval_curve.csv``; absent when none does),
-``mean_bg_grid.png``, ``agp.png``, an ``index.md`` that puts them together, and
+``mean_bg_grid.png``, ``agp.png`` (from the last 24 h of each episode, see
+:func:`apsim.artifacts.plots.agp_window`), an ``index.md`` that puts them together, and
 ``report.json``, apsim's mark that the directory is a report (only such a directory is
 rewritten without ``--overwrite``; a rebuilt report removes the files of its previous build
 that it no longer writes, and only those). Every file is built from the rows in memory;
@@ -49,15 +52,17 @@ from apsim.report.tables import (
     best_values,
     comparison_rows,
     group_evaluations,
+    is_ranked,
     paired_rows,
     scenario_rank,
 )
 
 STUDY_COLUMNS = ("tir_mean_trace", "tar_mean_trace", "tbr_mean_trace", "mu", "sigma", "tir_14", "tar_14", "tbr_14")
-#: The consensus table: the safety figures (TBR < 54, level-2 events, episodes below 54) side by side.
-CONSENSUS_COLUMNS = ("tir_mean", "titr_mean", "tbr70_mean", "tbr54_mean", "hypo54_events", "severe_hypo_episodes",
-                     "tar180_mean", "tar250_mean", "mean_bg_mean", "sd_bg_mean", "cv_mean", "gmi_mean",
-                     "lbgi_mean", "hbgi_mean", "basal_mean_mean", "sigma_a_mean", "tdi_U_day_mean")
+#: The consensus table: each time below range beside its events (TBR < 70 and level-1
+#: events, TBR < 54, level-2 events and episodes below 54).
+CONSENSUS_COLUMNS = ("tir_mean", "gap_closed", "titr_mean", "tbr70_mean", "hypo70_events", "tbr54_mean",
+                     "hypo54_events", "severe_hypo_episodes", "tar180_mean", "tar250_mean", "mean_bg_mean",
+                     "sd_bg_mean", "cv_mean", "gmi_mean", "lbgi_mean", "hbgi_mean", "basal_mean_mean", "sigma_a_mean", "tdi_U_day_mean")
 REPORT_RECORD = "report.json"
 """apsim's mark on a report directory: only a directory holding it may be rewritten."""
 REPORT_FILES = ("index.md", "comparison.csv", "comparison.md", "paired.csv", "learning_curves.png",
@@ -76,7 +81,8 @@ def _cell(row: dict, name: str, best: dict[tuple[str, float, str], float]) -> st
         return "–"
     sd = float(row[f"{name}_seed_sd"])
     text = f"{value:.2f}" if math.isnan(sd) else f"{value:.2f} ± {sd:.2f}"
-    return f"**{text}**" if best.get((str(row["scenario"]), float(row["skip_prob"]), name)) == value else text
+    is_best = is_ranked(row) and best.get((str(row["scenario"]), float(row["skip_prob"]), name)) == value
+    return f"**{text}**" if is_best else text
 
 
 def markdown_table(rows: list[dict], columns: tuple[str, ...], best: dict[tuple[str, float, str], float]) -> str:
@@ -96,10 +102,16 @@ def comparison_markdown(rows: list[dict], level: int = 1) -> str:
     h, sub = "#" * level, "#" * (level + 1)
     return (
         f"{h} Comparison\n\nMean ± SD across training seeds (n = number of seeds), one row per scenario, "
-        f"algorithm and skip probability. Best value of each column in bold among the rows of the same scenario "
-        f"and skip probability (for mean glucose and GMI: closest to 108 mg/dL). Insulin columns are not ranked; "
-        f"hypo54_events counts level-2 hypoglycaemia events over a run's episodes, severe_hypo_episodes the "
-        f"episodes with any glucose below 54 mg/dL (– where the runs predate the count).\n\n"
+        f"algorithm and skip probability; the references basal (fixed optimal basal rate) and oracle "
+        f"(clairvoyant model-predictive control) come first. Best value of each column in bold among the rows "
+        f"of the same scenario and skip probability (for mean glucose and GMI: closest to 108 mg/dL), never on "
+        f"oracle: it sees the future meals and the true plant state, a ceiling rather than a competitor. "
+        f"Insulin columns are not ranked. gap_closed is the share (%) of the basal→oracle gap in mean "
+        f"per-episode TIR that a row closes, 100·(TIR − TIR_basal)/(TIR_oracle − TIR_basal), on the same "
+        f"scenario and skip probability (– without both references or when oracle is not above basal). "
+        f"hypo70_events and hypo54_events count level-1 (< 70 mg/dL) and level-2 (< 54 mg/dL) hypoglycaemia "
+        f"events of ≥ 15 min over a run's episodes, severe_hypo_episodes the episodes with any reading below "
+        f"54 mg/dL (– where the runs predate the count).\n\n"
         f"{sub} Source-study metrics (mean trace, first 14 episodes)\n\n{markdown_table(rows, STUDY_COLUMNS, best)}\n\n"
         f"{sub} Consensus metrics (per-episode means)\n\n{markdown_table(rows, CONSENSUS_COLUMNS, best)}\n"
     )
@@ -143,6 +155,12 @@ def _glucose_panels(evaluations: list[EvaluationRun], order: list[str] | None,
     per_scenario = {sum(1 for c, _, _ in groups if c == name) for name in names}
     ncols = next(iter(per_scenario)) if len(names) > 1 and len(per_scenario) == 1 and max(per_scenario) <= 6 else None
     return panels, ncols
+
+
+def _agp_window_text(evaluations: list[EvaluationRun]) -> str:
+    """Which hours of each episode the AGP shows (:func:`~apsim.artifacts.plots.agp_window_text`)."""
+    lengths = {run.minutes for run in evaluations}
+    return plots.agp_window_text(lengths.pop()) if len(lengths) == 1 else "last 24 h of each episode (all if shorter)"
 
 
 def _training_order(trainings: list[TrainingRun], order: list[str] | None, scenarios: list[str] | None):
@@ -219,7 +237,8 @@ def build_report(
         panels, ncols = _glucose_panels(compared, order, scenarios)
         written["mean_bg_grid.png"] = plots.plot_mean_bg_grid(out / "mean_bg_grid.png", panels, f"{title}: mean BG ± 1 SD",
                                                               ncols=ncols)
-        written["agp.png"] = plots.plot_agp(out / "agp.png", panels, f"{title}: ambulatory glucose profile", ncols=ncols)
+        written["agp.png"] = plots.plot_agp(out / "agp.png", panels, f"{title}: ambulatory glucose profile\n"
+                                            f"{_agp_window_text(compared)}", ncols=ncols)
     if trainings:
         written["learning_curves.png"] = plots.plot_learning_curves(
             out / "learning_curves.png", _curves(trainings, order, scenarios), f"{title}: training returns"
@@ -234,7 +253,8 @@ def build_report(
         selection = select_arm(selection_runs)
         selection_left_out = [_relative(p, folders) for p in left_out if _under_selection(p)]
         written.update(write_selection_files(out, *selection, selection_left_out))
-    figures = [(name, caption) for name, caption in FIGURE_CAPTIONS if name in written]
+    figures = [(name, f"{caption}, {_agp_window_text(compared)}" if name == "agp.png" else caption)
+               for name, caption in FIGURE_CAPTIONS if name in written]
     index = index_markdown(title, len(evaluations), len(trainings), rows, paired, figures,
                            [_relative(p, folders) for p in left_out], notes=notes, selection=selection)
     written["index.md"] = write_text(out / "index.md", index)
@@ -305,8 +325,9 @@ def index_markdown(
         parts += [comparison_markdown(rows, level=2), ""]
     if paired:
         parts += ["## Paired against basal", "",
-                  "Mean per-episode difference (algorithm − basal, percentage points) on the same evaluation "
-                  "episodes of the same scenario, with a bootstrap 95 % CI.", "", paired_markdown(paired), ""]
+                  "Mean per-episode difference (algorithm − basal, percentage points; oracle included) on the "
+                  "same evaluation episodes of the same scenario, with a bootstrap 95 % CI.", "",
+                  paired_markdown(paired), ""]
     if selection is not None:
         parts += [selection_markdown(*selection, level=2).rstrip("\n"), ""]
     for name, caption in figures:

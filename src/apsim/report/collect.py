@@ -53,8 +53,11 @@ class EvaluationRun:
     def bg_episodes(self) -> np.ndarray:
         """Plasma glucose [mg/dL] per episode and minute, (episodes, minutes), from bg.csv.
 
-        The file must hold every minute of every episode its record names; anything else
-        (a truncated or foreign file) is an InputError naming it.
+        Only the columns ``episode``, ``minute`` and ``bg_mgdl`` are parsed, found by their
+        header names, so the other columns may be anything: round 2 appends ``guarded``
+        (0/1) and ``patient`` (a name, text) to the round-1 columns (SPEC §7). The file must
+        hold every minute of every episode its record names; anything else (a truncated or
+        foreign file) is an InputError naming it.
         """
         path = self.path / RunDir.BG
         n = len(self.episodes["episode"])
@@ -63,7 +66,7 @@ class EvaluationRun:
                 header = handle.readline().strip().split(",")
                 if not {"episode", "minute", "bg_mgdl"} <= set(header):
                     raise InputError(f"{path}: missing column(s) episode, minute or bg_mgdl")
-                table = np.loadtxt(handle, delimiter=",", ndmin=2,
+                table = np.loadtxt(handle, delimiter=",", ndmin=2, comments=None, quotechar='"',
                                    usecols=[header.index(c) for c in ("episode", "minute", "bg_mgdl")])
         except (OSError, ValueError) as err:
             raise InputError(f"{path}: unreadable or not numeric ({type(err).__name__})") from None

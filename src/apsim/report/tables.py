@@ -2,9 +2,12 @@
 
 Rows are grouped by scenario first (for an experiment with arms, the arm; see
 :attr:`~apsim.report.collect.EvaluationRun.scenario`), so runs of different scenarios are
-never pooled. Within a scenario: every ``basal`` row first, then by skip probability and
-algorithm order. Best values are marked, and algorithms paired against ``basal``, within
-one scenario and skip probability: the same patients facing the same meals.
+never pooled. Within a scenario: the reference rows first (every ``basal`` row, then every
+``oracle`` row), then by skip probability and algorithm order. Best values are marked, and
+algorithms paired against ``basal``, within one scenario and skip probability: the same
+patients facing the same meals. ``gap_closed`` places each row between the two references:
+``basal`` (the patient's fixed optimal basal rate, the floor) and ``oracle`` (a clairvoyant
+model-predictive controller, the ceiling).
 """
 
 from __future__ import annotations
@@ -18,6 +21,10 @@ from apsim.metrics import SUMMARY_COLUMNS
 from apsim.report.collect import EvaluationRun
 
 BASELINE = "basal"
+ORACLE = "oracle"
+REFERENCES = (BASELINE, ORACLE)
+"""The reference algorithms, listed first in every scenario in this order. ``oracle`` sees
+the future and the true plant state, so it is never marked as a column's best."""
 TARGET_MGDL = 108.0
 #: Which way is better for each summary metric: +1 higher, −1 lower, "target" closest to the
 #: glucose target (or its GMI), None for insulin use (neither better nor worse).
@@ -31,6 +38,7 @@ for _name in SUMMARY_COLUMNS:
         _DIRECTION[_name] = None
     else:
         _DIRECTION[_name] = -1
+_DIRECTION["gap_closed"] = 1
 _TARGETS = {"mu": TARGET_MGDL, "mean_bg_mean": TARGET_MGDL, "gmi_mean": 3.31 + 0.02392 * TARGET_MGDL}
 
 PAIRED_METRICS = ("tir", "tbr70", "tar180")
@@ -43,9 +51,15 @@ GroupKey = tuple[str, str, float]
 
 
 def algorithm_rank(order: list[str] | None = None):
-    """A sort key for algorithm names: ``basal`` first, then ``order`` (if given), then by name."""
+    """A sort key for algorithm names: :data:`REFERENCES` first (``basal``, ``oracle``), then
+    ``order`` (if given), then by name."""
     position = {name: i for i, name in enumerate(order or [])}
-    return lambda name: (name != BASELINE, position.get(name, len(position)), name)
+    return lambda name: (_reference_rank(name), position.get(name, len(position)), name)
+
+
+def _reference_rank(name: str) -> int:
+    """0 for ``basal``, 1 for ``oracle``, 2 for any other algorithm."""
+    return REFERENCES.index(name) if name in REFERENCES else len(REFERENCES)
 
 
 def scenario_rank(order: list[str] | None = None):
@@ -58,13 +72,13 @@ def group_evaluations(
     evaluations: list[EvaluationRun], order: list[str] | None = None, scenarios: list[str] | None = None
 ) -> dict[GroupKey, list[EvaluationRun]]:
     """Evaluations grouped by (scenario, algorithm, skip probability): by scenario
-    (:func:`scenario_rank`), then within a scenario every ``basal`` row first, then by skip
-    probability and :func:`algorithm_rank`."""
+    (:func:`scenario_rank`), then within a scenario every ``basal`` row first, then every
+    ``oracle`` row, then by skip probability and :func:`algorithm_rank`."""
     groups: dict[GroupKey, list[EvaluationRun]] = defaultdict(list)
     for run in evaluations:
         groups[(run.scenario, run.algo, run.skip_prob)].append(run)
     rank, srank = algorithm_rank(order), scenario_rank(scenarios)
-    keys = sorted(groups, key=lambda key: (srank(key[0]), key[1] != BASELINE, key[2], rank(key[1])))
+    keys = sorted(groups, key=lambda key: (srank(key[0]), _reference_rank(key[1]), key[2], rank(key[1])))
     return {key: sorted(groups[key], key=lambda r: (r.train_seed or 0)) for key in keys}
 
 
@@ -72,27 +86,60 @@ def comparison_rows(
     evaluations: list[EvaluationRun], order: list[str] | None = None, scenarios: list[str] | None = None
 ) -> list[dict[str, object]]:
     """One row per (scenario, algorithm, skip probability): every summary metric's mean and
-    SD across seeds (ddof 1; NaN with a single seed) and the number of seeds. A metric that
-    a run's summary.csv lacks (e.g. ``hypo54_events`` before apsim 0.2) counts as missing:
+    SD across seeds (ddof 1; NaN with a single seed) and the number of seeds, with
+    ``gap_closed`` and its SD after ``tir_mean`` (see :func:`gap_closed`). A metric that a
+    run's summary.csv lacks (e.g. ``hypo54_events`` before apsim 0.2) counts as missing:
     NaN when no run of the row has it."""
+    groups = group_evaluations(evaluations, order, scenarios)
+    stats = {key: _seed_stats(runs) for key, runs in groups.items()}
+    tir = {key: metrics["tir_mean"][0] for key, metrics in stats.items()}
     rows = []
-    for (scenario, algo, skip), runs in group_evaluations(evaluations, order, scenarios).items():
-        row: dict[str, object] = {"scenario": scenario, "algo": algo, "skip_prob": skip, "n_seeds": len(runs)}
-        for name in SUMMARY_COLUMNS:
-            values = np.array([r.summary[name] for r in runs if name in r.summary])
-            row[name] = float(values.mean()) if values.size else math.nan
-            row[f"{name}_seed_sd"] = float(values.std(ddof=1)) if values.size > 1 else math.nan
+    for (scenario, algo, skip), metrics in stats.items():
+        floor, ceiling = (tir.get((scenario, ref, skip), math.nan) for ref in REFERENCES)
+        row: dict[str, object] = {"scenario": scenario, "algo": algo, "skip_prob": skip,
+                                  "n_seeds": len(groups[(scenario, algo, skip)])}
+        for name, (mean, sd) in metrics.items():
+            row[name], row[f"{name}_seed_sd"] = mean, sd
+            if name == "tir_mean":
+                row["gap_closed"], row["gap_closed_seed_sd"] = gap_closed(mean, sd, floor, ceiling)
         rows.append(row)
     return rows
+
+
+def _seed_stats(runs: list[EvaluationRun]) -> dict[str, tuple[float, float]]:
+    """``name -> (mean, SD)`` across the runs' summaries of every summary metric (SD ddof 1,
+    NaN for a single value; both NaN when no run has the metric)."""
+    stats = {}
+    for name in SUMMARY_COLUMNS:
+        values = np.array([r.summary[name] for r in runs if name in r.summary])
+        stats[name] = (float(values.mean()) if values.size else math.nan,
+                       float(values.std(ddof=1)) if values.size > 1 else math.nan)
+    return stats
+
+
+def gap_closed(tir: float, tir_sd: float, basal: float, oracle: float) -> tuple[float, float]:
+    """The share [%] of the basal→oracle gap that a row closes, and its SD across seeds [%].
+
+    ``100 · (tir − basal) / (oracle − basal)``, with ``tir`` the row's mean per-episode TIR
+    [%] (``tir_mean`` averaged over seeds) and ``basal``, ``oracle`` the same of the two
+    reference rows of its scenario and skip probability: 0 for ``basal``, 100 for
+    ``oracle``. The map is linear, so the SD is ``100 · tir_sd / (oracle − basal)``. Both are
+    NaN when a reference is missing (NaN) or the gap is not positive.
+    """
+    gap = oracle - basal
+    if not gap > 0:
+        return math.nan, math.nan
+    return 100.0 * ((tir - basal) / gap), 100.0 * (tir_sd / gap)
 
 
 def best_values(rows: list[dict[str, object]]) -> dict[tuple[str, float, str], float]:
     """For each (scenario, skip probability) and each metric with a direction, the best mean
     among the rows of that scenario and skip probability (rows of another scenario or skip
-    probability face other conditions)."""
+    probability face other conditions). The ``oracle`` rows are left out: a clairvoyant
+    reference, not a competitor (see :func:`is_ranked`)."""
     best = {}
     for scenario, skip in sorted({(str(r["scenario"]), float(r["skip_prob"])) for r in rows}):
-        group = [r for r in rows if r["scenario"] == scenario and float(r["skip_prob"]) == skip]
+        group = [r for r in rows if r["scenario"] == scenario and float(r["skip_prob"]) == skip and is_ranked(r)]
         for name, direction in _DIRECTION.items():
             values = [float(r[name]) for r in group if not math.isnan(float(r[name]))]
             if direction is None or not values:
@@ -102,6 +149,11 @@ def best_values(rows: list[dict[str, object]]) -> dict[tuple[str, float, str], f
             else:
                 best[(scenario, skip, name)] = max(values) if direction == 1 else min(values)
     return best
+
+
+def is_ranked(row: dict[str, object]) -> bool:
+    """Whether ``row`` may hold a column's best value: every row but ``oracle``'s."""
+    return row["algo"] != ORACLE
 
 
 def bootstrap_ci(values: np.ndarray, rng: np.random.Generator, resamples: int = 10_000) -> tuple[float, float]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from apsim import metrics
+from apsim.envs.guards import GuardRegistry
 from apsim.envs.rewards import RewardRegistry
 from apsim.policy import EVAL_CURVE_COLUMNS, Policy
 from apsim.runs.evaluation import evaluate_policy
@@ -37,9 +38,11 @@ def eval_curve_rngs(episodes: int) -> list[np.random.Generator]:
 
 
 def eval_curve_rows(policy: Policy, scenario: Scenario, step: int, episodes: int = EVAL_EPISODES,
-                    rewards: RewardRegistry | None = None) -> list[list]:
-    """The ``eval_curve.csv`` rows of one greedy evaluation of ``policy`` at ``step``."""
-    result = evaluate_policy(policy, scenario, episodes, rewards=rewards, rngs=eval_curve_rngs(episodes))
+                    rewards: RewardRegistry | None = None, guards: GuardRegistry | None = None) -> list[list]:
+    """The ``eval_curve.csv`` rows of one greedy evaluation of ``policy`` at ``step`` (on the
+    guarded system when the scenario has a guard)."""
+    result = evaluate_policy(policy, scenario, episodes, rewards=rewards, rngs=eval_curve_rngs(episodes),
+                             guards=guards)
     glucose = result.trajectory["cgm_mgdl" if scenario.sensor.metrics_on == "cgm" else "bg_mgdl"]
     tir = metrics.time_in_range(glucose, metrics.RANGE_LOW, metrics.RANGE_HIGH)
     tbr = metrics.time_below(glucose, metrics.RANGE_LOW)

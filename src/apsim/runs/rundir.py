@@ -125,7 +125,10 @@ def _migrate(data: dict[str, Any]) -> dict[str, Any]:
     if version_ == 2:
         data = dict(data, record_version=RECORD_VERSION)
         if isinstance(data.get("scenario"), dict):
-            data["scenario"] = _normalised_scenario(migrate_pre_0_2(data["scenario"]))
+            data["scenario"] = migrate_pre_0_2(data["scenario"])
+    if isinstance(data.get("scenario"), dict):
+        # Every version: a key added since the record was written (e.g. ``guard``) takes its default.
+        data["scenario"] = _normalised_scenario(data["scenario"])
     return data
 
 
@@ -171,7 +174,7 @@ class RunDir:
     SUMMARY = "summary.csv"
     TEST_EPISODE_FIGURE = "test_episode.png"
     MEAN_BG_FIGURE = "mean_bg.png"
-    TRAINING_FILES = (CONFIG, MODEL, CURVE, CURVE_FIGURE)
+    TRAINING_FILES = (CONFIG, MODEL, CURVE)  # the figure is derived from the curve, and may be absent
     EVALUATION_FILES = (CONFIG, BG, EPISODES, SUMMARY, TEST_EPISODE_FIGURE, MEAN_BG_FIGURE)
 
     def __init__(self, path: str | os.PathLike[str]):
@@ -207,7 +210,7 @@ class RunDir:
 
     def clear(self) -> None:
         """Delete every file of a run that this type knows (and nothing else)."""
-        for name in {*self.TRAINING_FILES, *self.EVALUATION_FILES, self.TIMING, self.CHECKPOINT,
+        for name in {*self.TRAINING_FILES, self.CURVE_FIGURE, *self.EVALUATION_FILES, self.TIMING, self.CHECKPOINT,
                      self.PREVIOUS_CHECKPOINT, self.GROUP_MARKER, self.EVAL_CURVE}:
             (self.path / name).unlink(missing_ok=True)
 

@@ -23,10 +23,18 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
+from apsim.envs.guards import GuardRegistry
 from apsim.envs.rewards import RewardRegistry
 from apsim.envs.vector import T1DVectorEnv
 from apsim.errors import InputError
-from apsim.policy import AlgorithmSpec, GroupTrainingSession, TrainablePolicy, TrainingSession, group_learner
+from apsim.policy import (
+    AlgorithmSpec,
+    GroupTrainingSession,
+    TrainablePolicy,
+    TrainingSession,
+    group_learner,
+    is_clairvoyant,
+)
 from apsim.runs.eval_curve import EVAL_EPISODES, EVAL_EVERY, eval_curve_rows
 from apsim.runs.rundir import RunDir, TrainingRecord, package_versions
 from apsim.scenario.models import Scenario
@@ -68,11 +76,12 @@ def training_record(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, 
 def train_run(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, *, steps: int, seed: int, out: Path,
               resume: bool = False, overwrite: bool = False, checkpoint_every: int | None = CHECKPOINT_EVERY,
               plugin_versions: dict[str, str] | None = None, progress: ProgressFn | None = None,
-              rewards: RewardRegistry | None = None, eval_every: int | None = EVAL_EVERY) -> TrainingOutcome:
+              rewards: RewardRegistry | None = None, eval_every: int | None = EVAL_EVERY,
+              guards: GuardRegistry | None = None) -> TrainingOutcome:
     """Train one seed of ``spec``'s algorithm into ``out`` (a group of one; see :func:`train_group`)."""
     [outcome] = train_group(spec, config, scenario, steps=steps, seeds=[seed], outs=[out], resume=resume,
                             overwrite=overwrite, checkpoint_every=checkpoint_every, plugin_versions=plugin_versions,
-                            progress=progress, rewards=rewards, eval_every=eval_every)
+                            progress=progress, rewards=rewards, eval_every=eval_every, guards=guards)
     return outcome
 
 
@@ -91,6 +100,7 @@ def train_group(
     progress: ProgressFn | None = None,
     rewards: RewardRegistry | None = None,
     eval_every: int | None = EVAL_EVERY,
+    guards: GuardRegistry | None = None,
 ) -> list[TrainingOutcome]:
     """Train ``spec``'s algorithm once per seed, seed ``seeds[i]`` into ``outs[i]``.
 
@@ -101,11 +111,12 @@ def train_group(
     config, seed, budget and scenario; each continues from the group's last complete
     checkpoint (or from the start if the group stopped before its first one). With
     ``overwrite``, runs already in ``outs`` are replaced. ``rewards`` is the reward registry
-    environments use; ``progress`` reports the first member's progress (members advance
+    environments use (``guards`` likewise, for the scenario's guard); ``progress`` reports the first member's progress (members advance
     together).
     """
     if spec.kind != "learning":
-        raise InputError(f"algorithm {spec.name!r} is a {spec.kind}; it has nothing to train")
+        raise InputError(f"algorithm {spec.name!r} is a {spec.kind}; it has nothing to train "
+                         f"(evaluate it with apsim evaluate --algo {spec.name})")
     if len(seeds) != len(outs) or not seeds:
         raise ValueError("give one output directory per seed")
     if len(set(seeds)) != len(seeds):
@@ -125,12 +136,13 @@ def train_group(
             locks.enter_context(run.lock())
             if overwrite:
                 run.clear()
-        return _train_locked(spec, config, scenario, runs, records, resume=resume, progress=progress, rewards=rewards)
+        return _train_locked(spec, config, scenario, runs, records, resume=resume, progress=progress, rewards=rewards,
+                             guards=guards)
 
 
 def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, runs: list[RunDir],
                   records: list[TrainingRecord], *, resume: bool, progress: ProgressFn | None,
-                  rewards: RewardRegistry | None) -> list[TrainingOutcome]:
+                  rewards: RewardRegistry | None, guards: GuardRegistry | None) -> list[TrainingOutcome]:
     curves: list[list[list]] = [[] for _ in runs]
     eval_curves: list[list[list]] = [[] for _ in runs]
     resume_states: list[dict | None] = [None] * len(runs)
@@ -144,6 +156,8 @@ def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, ru
         run.write_record(record)
 
     policies = [spec.factory(config, scenario, record.seed) for record in records]
+    if any(is_clairvoyant(policy) for policy in policies):
+        raise InputError(f"algorithm {spec.name!r} is clairvoyant (it sees the future); it can only be evaluated")
     if not all(isinstance(p, TrainablePolicy) for p in policies):
         raise InputError(f"algorithm {spec.name!r} does not implement learn/save/load")
     seeds = [record.seed for record in records]
@@ -164,7 +178,7 @@ def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, ru
             run.mark_group_checkpoint(counter["sequence"], seeds)
 
     sessions = [
-        _session(scenario, record, curves[i], eval_curves[i], resume_states[i], rewards,
+        _session(scenario, record, curves[i], eval_curves[i], resume_states[i], rewards, guards,
                  save=(lambda state, i=i: save_member(i, state)),
                  progress=(progress if i == 0 else None))
         for i, record in enumerate(records)
@@ -195,7 +209,8 @@ def _train_locked(spec: AlgorithmSpec, config: BaseModel, scenario: Scenario, ru
 
 
 def _session(scenario: Scenario, record: TrainingRecord, curve: list[list], eval_curve: list[list],
-             resume_state: dict | None, rewards: RewardRegistry | None, *, save: Callable[[dict], None],
+             resume_state: dict | None, rewards: RewardRegistry | None, guards: GuardRegistry | None, *,
+             save: Callable[[dict], None],
              progress: ProgressFn | None) -> TrainingSession:
     def record_episode(episode: int, step: int, return_: float, length: int) -> None:
         curve.append([episode, step, return_, length])
@@ -203,11 +218,11 @@ def _session(scenario: Scenario, record: TrainingRecord, curve: list[list], eval
     def record_evaluation(step: int, policy) -> None:
         if any(row[0] == step for row in eval_curve):
             return  # already evaluated at this step (before an interruption)
-        eval_curve.extend(eval_curve_rows(policy, scenario, step, record.eval_episodes, rewards))
+        eval_curve.extend(eval_curve_rows(policy, scenario, step, record.eval_episodes, rewards, guards))
 
     def make_env(num_envs: int = 1, action_mode: str = "discrete") -> T1DVectorEnv:
         return T1DVectorEnv(num_envs=num_envs, scenario=scenario, mode="train", action_mode=action_mode,
-                            rewards=rewards)
+                            rewards=rewards, guards=guards)
 
     return TrainingSession(
         scenario=scenario,
@@ -220,6 +235,7 @@ def _session(scenario: Scenario, record: TrainingRecord, curve: list[list], eval
         resume_state=resume_state,
         progress=progress or (lambda s, e, r: None),
         rewards=rewards,
+        guards=guards,
         eval_every=record.eval_every,
         record_evaluation=record_evaluation,
     )

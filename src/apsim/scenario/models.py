@@ -131,6 +131,12 @@ class Patient(_Strict):
             raise _problems("Patient", errors)
         return value
 
+    @property
+    def label(self) -> str:
+        """The patient's name in ``bg.csv``: ``mean-70kg`` for SPEC §1's mean patient at its
+        weight, ``custom-70kg`` when model parameters are overridden."""
+        return f"{'custom' if self.params else 'mean'}-{self.weight_kg:g}kg"
+
     def optimal_basal(self, variant: str = DEFAULT_VARIANT) -> float:
         """This patient's optimal basal rate b* [mU/min] under model ``variant`` (SPEC §1).
 
@@ -360,6 +366,29 @@ class Reward(_Strict):
         return {"never": None, "out_of_range": self.range_mgdl, "extreme": self.extreme_mgdl}[self.terminate]
 
 
+class Guard(BaseModel):
+    """A safety guard around the policy (SPEC §3): ``kind`` names a registered guard (built in:
+    ``lgs``), every other key is one of its options, validated against that guard's config
+    when an environment is built (``apsim.envs.guards``). Off (``null``) by default; the
+    shorthand ``guard: lgs`` means the guard with its default options."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    kind: str = Field(min_length=1)
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The guard's options as written (without ``kind``)."""
+        return dict(self.model_extra or {})
+
+
+def _guard_shorthand(value: object) -> object:
+    """``guard: lgs`` is ``guard: {kind: lgs}``; ``guard: none`` is off."""
+    if isinstance(value, str):
+        return None if value.strip().lower() in ("none", "off", "") else {"kind": value}
+    return value
+
+
 class Scenario(_Strict):
     """A complete simulation scenario (SPEC §2)."""
 
@@ -373,6 +402,7 @@ class Scenario(_Strict):
     pump: Pump = Field(default_factory=Pump)
     control: Control = Field(default_factory=Control)
     reward: Reward = Field(default_factory=Reward)
+    guard: Annotated[Guard | None, BeforeValidator(_guard_shorthand)] = None
 
     @model_validator(mode="after")
     def _whole_steps(self) -> Scenario:
@@ -431,6 +461,15 @@ class Scenario(_Strict):
     def with_skip_prob(self, skip_prob: float) -> Scenario:
         """A copy with another bolus-skip probability (validated)."""
         return self.with_bolus_skipping(skip_prob)
+
+    def with_guard(self, kind: str | None) -> Scenario:
+        """A copy whose guard is ``kind`` (its options kept if it is already that guard's, else
+        the defaults), or off for None or ``"none"`` (``--guard NAME|none``)."""
+        if kind is None or kind.strip().lower() == "none":
+            return self.model_copy(update={"guard": None})
+        if self.guard is not None and self.guard.kind == kind:
+            return self
+        return self.model_copy(update={"guard": Guard(kind=kind)})
 
     def with_bolus_skipping(self, skip_prob: float | None = None, skip_mode: str | None = None) -> Scenario:
         """A copy with another bolus-skip probability and/or mode (validated; None keeps it).
