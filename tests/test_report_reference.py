@@ -278,3 +278,17 @@ def test_bg_csv_columns_are_found_by_name(tmp_path):
     assert next(iter(read_rows(folder / "bg.csv")[0])) == "patient"
     [run], _ = collect_runs([tmp_path / "runs"])
     assert_array_equal(run.bg_episodes(), _glucose(folder))
+
+
+def test_the_selection_of_an_arm_leaves_both_references_out():
+    from pathlib import Path
+
+    import numpy as np
+
+    from apsim.report.collect import EvaluationRun
+    from apsim.report.selection import is_candidate
+
+    def run(algo: str) -> EvaluationRun:
+        return EvaluationRun(Path(algo), algo, 0.0, 0, 2000, {}, {"episode": np.arange(2)})
+
+    assert [is_candidate(run(a)) for a in ("basal", "oracle", "dqn")] == [False, False, True]

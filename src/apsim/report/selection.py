@@ -8,8 +8,8 @@ the arm is chosen on episodes the reported figures do not use. The rule:
     the arm with the highest mean per-episode TIR over its presets × seeds among arms with
     no level-2 event in their selection episodes (else the fewest).
 
-Only learning algorithms count: ``basal`` and any run without a training seed (a baseline)
-are left out, and an arm with no learning run has no row. Per arm, ``tir_mean`` and
+Only learning algorithms count: the references ``basal`` and ``oracle`` and any run without
+a training seed (a baseline) are left out, and an arm with no learning run has no row. Per arm, ``tir_mean`` and
 ``tbr70_mean`` are the means over its runs of each run's ``tir_mean`` / ``tbr70_mean``
 (per-episode means); ``tir_sd_over_runs`` their SD (ddof 1, NaN for one run);
 ``hypo54_events`` and ``severe_hypo_episodes`` sums over its runs' episodes. An arm is
@@ -33,7 +33,7 @@ from apsim.artifacts.io import write_csv, write_text
 from apsim.errors import InputError
 from apsim.report.collect import EvaluationRun, scan_runs
 from apsim.report.markdown import md_escape
-from apsim.report.tables import BASELINE
+from apsim.report.tables import REFERENCES
 
 SELECTION_COLUMNS = ("scenario", "runs", "episodes", "tir_mean", "tir_sd_over_runs", "tbr70_mean",
                      "hypo54_events", "severe_hypo_episodes", "eligible", "winner")
@@ -44,9 +44,9 @@ RULE = ("the arm with the highest mean per-episode TIR over its presets × seeds
 
 
 def is_candidate(run: EvaluationRun) -> bool:
-    """Whether ``run`` counts for the selection: a learning algorithm's run (not ``basal``,
-    and with a training seed)."""
-    return run.algo != BASELINE and run.train_seed is not None
+    """Whether ``run`` counts for the selection: a learning algorithm's run (not one of the
+    references ``basal`` and ``oracle``, and with a training seed)."""
+    return run.algo not in REFERENCES and run.train_seed is not None
 
 
 def _total(values: list[float]) -> float:
@@ -133,8 +133,9 @@ def selection_markdown(rows: list[dict[str, object]], winner: str | None, level:
                     f"{_number(r['hypo54_events'], 0)} | {_number(r['severe_hypo_episodes'], 0)} | "
                     f"{'yes' if r['eligible'] else 'no'} | {'**yes**' if r['winner'] else ''} |")
     parts = [f"{'#' * level} Selection of an arm", "",
-             f"Rule: {RULE}. Learning algorithms only (basal left out); TIR and TBR in %, mean ± SD over "
-             "runs (presets × seeds); events and episodes below 54 mg/dL summed over the selection episodes.",
+             f"Rule: {RULE}. Learning algorithms only (the references basal and oracle left out); TIR and TBR in %, "
+             "mean ± SD over runs (presets × seeds); events and episodes below 54 mg/dL summed over the selection "
+             "episodes.",
              ""]
     if rows:
         parts += [head, rule, *body, ""]
