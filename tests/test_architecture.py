@@ -22,6 +22,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("errors",),
     ("inputs", "resources"),
     ("sim",),
+    ("cohort",),
     ("scenario",),
     ("episode",),
     ("envs",),

@@ -48,7 +48,8 @@ CONSENSUS = [
     "basal_mean", "sigma_a", "tdi_U_day",
 ]
 SUMMARY_HEADER = [*SUMMARY_PREFIX, *(f"{m}_{s}" for m in CONSENSUS for s in ("mean", "sd")), "severe_hypo_episodes",
-                  "hypo70_events", "hypo54_events", "guarded_minutes"]
+                  "hypo70_events", "hypo54_events", "guarded_minutes", "patients",
+                  *(f"{m}_patient_{s}" for m in ("tir", "tbr70", "tbr54", "mean_bg") for s in ("mean", "sd"))]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 MINUTES = 2160
 
@@ -257,7 +258,7 @@ def basal_eval(tmp_path_factory) -> tuple[Path, dict]:
 def test_evaluate_writes_the_evaluation_directory(basal_eval):
     out, _ = basal_eval
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["config.json", "bg.csv", "episodes.csv", "summary.csv", "test_episode.png", "mean_bg.png"]
+        ["config.json", "bg.csv", "episodes.csv", "patients.csv", "summary.csv", "test_episode.png", "mean_bg.png"]
     )
     for figure in ("test_episode.png", "mean_bg.png"):
         assert (out / figure).read_bytes()[:8] == PNG_MAGIC

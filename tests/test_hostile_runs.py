@@ -312,7 +312,7 @@ def test_a_read_only_out_is_refused_before_the_work(tmp_path):
         ("episodes.csv", lambda text: text.splitlines()[0] + "\n", "rows"),
         ("summary.csv", lambda text: "", "empty"),
         ("summary.csv", lambda text: text.replace("basal", "basal", 1).splitlines()[0] + "\n", "exactly one row"),
-        ("episodes.csv", lambda text: text.replace("0,1000", "x,1000", 1), "not numeric"),
+        ("episodes.csv", lambda text: text.replace("mean-70kg,1000", "mean-70kg,x", 1), "not numeric"),
     ],
 )
 def test_report_refuses_damaged_csvs_naming_the_file(small, tmp_path, name, damage, fragment):

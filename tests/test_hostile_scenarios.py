@@ -19,11 +19,13 @@ import pytest
 import yaml
 from pydantic import ValidationError
 
+from apsim.cohort import load_cohort
 from apsim.errors import InputError
 from apsim.experiments.models import load_experiment
 from apsim.scenario import Scenario, load_scenario, read_mapping
 from apsim.scenario.bounds import BOUNDS
 from apsim.scenario.parsing import MAX_ALIASES, MAX_DEPTH, MAX_NODES
+from apsim.scenario.patients import expand_names
 from apsim.sim import PARAMETER_NAMES
 from helpers import run_apsim
 
@@ -499,6 +501,8 @@ def test_shipped_files_still_validate_with_their_values():
             return all(holds(value, dumped[key]) for key, value in raw.items())
         if isinstance(raw, list):
             return len(raw) == len(dumped) and all(map(holds, raw, dumped))
+        if isinstance(raw, str) and isinstance(dumped, list):  # a range of patient names, "p00-p19"
+            return expand_names(raw) == dumped
         return raw == dumped and isinstance(raw, bool) == isinstance(dumped, bool)
 
     builtin = Path(__file__).resolve().parent.parent / "src" / "apsim" / "scenario" / "builtin"
@@ -507,5 +511,7 @@ def test_shipped_files_still_validate_with_their_values():
         if "algorithms" in data:
             experiment, _ = load_experiment(path)
             assert holds(data, experiment.model_dump(mode="json")), path
+        elif "format" in data and isinstance(data.get("patients"), list):  # a cohort file (docs/cohort.md)
+            assert load_cohort(path).n == data["size"], path
         else:
             assert holds(data, load_scenario(path).model_dump(mode="json")), path

@@ -17,7 +17,7 @@ Spreads across episodes or seeds are standard deviations with ddof 1, as everywh
 in apsim (SPEC section 6); with a single episode or seed no band is drawn.
 
 Report figures that compare several scenarios (the arms of an experiment) either give each
-scenario its own column of panels (:func:`draw_eval_curves`) or carry the scenario in the
+scenario its own column of panels (:func:`draw_eval_curves`, :func:`draw_patient_tir`) or carry the scenario in the
 panel title or legend label that the caller passes.
 """
 
@@ -46,6 +46,7 @@ __all__ = [
     "draw_learning_curves",
     "draw_mean_bg",
     "draw_mean_bg_grid",
+    "draw_patient_tir",
     "draw_test_episode",
     "moving_average",
     "plot_agp",
@@ -54,6 +55,7 @@ __all__ = [
     "plot_learning_curves",
     "plot_mean_bg",
     "plot_mean_bg_grid",
+    "plot_patient_tir",
     "plot_test_episode",
 ]
 
@@ -645,6 +647,62 @@ def draw_eval_curves(
     return figure
 
 
+def draw_patient_tir(panels: Mapping[str, Mapping[str, ArrayLike]], title: str) -> Figure:
+    """TIR per patient: one strip of points per algorithm, one point per patient, so that
+    outliers show beside the median.
+
+    ``panels`` maps a panel title (a scenario; an empty string for none) to a mapping of
+    algorithm label to the TIR [%] of each patient (its mean over its episodes), in the
+    patients' order. One panel per scenario, side by side and sharing the y axis. In a
+    panel, algorithm j's points lie at x = j, spread over j ± 0.3 by the patient's position
+    in the list, so that a patient keeps its offset in every strip; a black bar across the
+    strip marks the median over patients. The x tick labels carry the number of patients.
+    NaN values are left out; with no data the figure says "no data".
+    """
+    prepared: dict[str, dict[str, np.ndarray]] = {}
+    for column, algos in panels.items():
+        kept = {str(algo): _vector(f"{column} {algo} TIR", tir) for algo, tir in algos.items()}
+        kept = {algo: tir for algo, tir in kept.items() if np.isfinite(tir).any()}
+        if kept:
+            prepared[str(column)] = kept
+    ylabel = "TIR 70-180 mg/dL (% of time)"
+    if not prepared:
+        figure = _new_figure(6.0, 3.5)
+        ax = figure.subplots()
+        ax.set_title(title)
+        ax.set_xlabel("algorithm")
+        ax.set_ylabel(ylabel)
+        _no_data(ax)
+        return figure
+
+    names = list(dict.fromkeys(algo for algos in prepared.values() for algo in algos))
+    colour = dict(zip(names, _colours(len(names))))
+    ncols = len(prepared)
+    widest = max(len(algos) for algos in prepared.values())
+    figure = _new_figure(min(ncols * max(3.6, 1.0 * widest + 1.2) + 0.6, 20.0), 4.8)
+    axes = figure.subplots(1, ncols, sharey=True, squeeze=False)[0]
+    figure.suptitle(title)
+    for k, (ax, (column, algos)) in enumerate(zip(axes, prepared.items())):
+        for j, (algo, tir) in enumerate(algos.items()):
+            offsets = np.linspace(-0.3, 0.3, tir.size) if tir.size > 1 else np.zeros(1)
+            shown = np.isfinite(tir)
+            ax.plot(j + offsets[shown], tir[shown], ls="none", marker="o", ms=5, alpha=0.8, color=colour[algo],
+                    label=algo)
+            median = float(np.median(tir[shown]))
+            ax.plot([j - 0.38, j + 0.38], [median, median], color="black", lw=2.0, label=f"{algo} median")
+        ax.set_xticks(range(len(algos)),
+                      [f"{algo}\n(n={int(np.isfinite(tir).sum())})" for algo, tir in algos.items()], fontsize=8)
+        ax.set_xlim(-0.6, len(algos) - 0.4)
+        ax.set_xlabel("algorithm")
+        if column:
+            ax.set_title(column, fontsize=10)
+        if k == 0:
+            ax.set_ylabel(ylabel)
+            ax.legend([ax.lines[1]], ["median over patients"], loc="lower right", fontsize=8)
+    axes[0].margins(y=0.08)
+    return figure
+
+
 def _writer(draw):
     """``plot_*(path, *args, **kwargs)``: write what ``draw(*args, **kwargs)`` draws to ``path``
     as PNG (atomically) and return the path."""
@@ -664,3 +722,4 @@ plot_learning_curves = _writer(draw_learning_curves)
 plot_mean_bg_grid = _writer(draw_mean_bg_grid)
 plot_agp = _writer(draw_agp)
 plot_eval_curves = _writer(draw_eval_curves)
+plot_patient_tir = _writer(draw_patient_tir)

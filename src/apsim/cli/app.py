@@ -12,7 +12,7 @@ import warnings
 import typer
 
 from apsim import __version__
-from apsim.cli import algos, evaluate, experiment, report, scenario, train
+from apsim.cli import algos, cohort, evaluate, experiment, report, scenario, train
 from apsim.plugins import PluginManager, collect_algorithms, collect_guards, collect_rewards
 
 
@@ -63,6 +63,7 @@ def build_app(pm: PluginManager) -> typer.Typer:
 
     algos.add_commands(app, ctx)
     scenario.add_commands(app, ctx)
+    cohort.add_commands(app, ctx)
     evaluate.add_commands(app, ctx)
     train.add_commands(app, ctx)
     report.add_commands(app, ctx)

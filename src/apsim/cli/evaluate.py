@@ -47,11 +47,25 @@ def load_policy(ctx, algo: str | None, run: Path | None, scenario: str | None, s
     return spec.name, policy, config, load_scenario(scenario) if scenario else trained_on, record.seed
 
 
+def check_patients(s, patients: str | None) -> str:
+    """The split ``--patients`` names (``test`` by default); an InputError for a bad name or
+    for a scenario without a cohort."""
+    if patients is None:
+        return "test"
+    if patients not in ("train", "test", "all"):
+        raise InputError(f"--patients {patients!r}: expected train, test or all")
+    if s.patients is None:
+        raise InputError(f"--patients {patients}: scenario {s.name!r} has one patient, not a cohort (patients:)")
+    return patients
+
+
 def print_summary(summary: dict, as_json: bool, seconds: float, out: Path) -> None:
     if as_json:
         print(json.dumps(summary, indent=2))
         return
-    table = Table(title=f"{summary['algo']} on {summary['scenario']}: {summary['episodes']} episodes, skip_prob {summary['skip_prob']}")
+    who = f" of {summary['patients']} patients" if summary.get("patients", 1) > 1 else ""
+    table = Table(title=f"{summary['algo']} on {summary['scenario']}: {summary['episodes']} episodes{who}, "
+                        f"skip_prob {summary['skip_prob']}")
     table.add_column("metric")
     table.add_column("value", justify="right")
     for key in SHOWN:
@@ -74,6 +88,8 @@ def add_commands(app: typer.Typer, ctx) -> None:
         out: Path = typer.Option(None, "--out", help="Output directory (default runs/<algo>-seed<N>/ or <run>/eval-seed<N>)."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Write into a non-empty output directory."),
         as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+        patients: str = typer.Option(None, "--patients", help="With a cohort scenario: evaluate the train, test (default) or all patients, --episodes each."),
+        bg_episodes: int = typer.Option(None, "--bg-episodes", min=1, help="Keep only each patient's first N episodes in bg.csv (default: all); every other file uses all."),
         guard: str = typer.Option(None, "--guard", help="Evaluate the policy behind this guard (e.g. lgs), or none to turn off the scenario's or the run's guard."),
         set_: list[str] = typer.Option(None, "--set", help="Configure a baseline given by --algo: key=value (repeatable), e.g. --set horizon_min=240."),
     ) -> None:
@@ -85,6 +101,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
             if skip_bolus is not None or skip_mode is not None:
                 s = s.with_bolus_skipping(skip_bolus, skip_mode)
             s = checked_scenario(s, ctx, guard)
+            split = check_patients(s, patients)
             if out is None:
                 suffix = f"-skip{skip_bolus:g}" if skip_bolus is not None else ""
                 suffix += f"-{skip_mode}" if skip_mode is not None else ""
@@ -96,6 +113,6 @@ def add_commands(app: typer.Typer, ctx) -> None:
             summary = evaluate_run(
                 policy, name, config, s, episodes=episodes, seed=seed, out=target, overwrite=overwrite,
                 run=run, plugin_versions=plugin_versions(ctx.pm), train_seed=train_seed, rewards=ctx.rewards,
-                guards=ctx.guards,
+                guards=ctx.guards, patients=split, bg_episodes=bg_episodes,
             )
             print_summary(summary, as_json, time.perf_counter() - started, target)

@@ -14,11 +14,19 @@ from apsim.errors import InputError
 from apsim.scenario import Scenario, load_scenario
 
 
+def who(s: Scenario) -> str:
+    """The scenario's patients in a few words: one weight, or a cohort and its split."""
+    if s.patients is None:
+        return f"{s.patient.weight_kg:g} kg"
+    p = s.patients
+    return f"cohort {p.cohort} ({len(p.members)} patients: {len(p.train)} train, {len(p.test)} test)"
+
+
 def describe(s: Scenario) -> str:
     """A one-line summary of a valid scenario."""
     return (
         f"{s.name}: valid scenario; {s.duration_min} min ({s.n_steps} steps of {s.control.step_min} min), "
-        f"{s.patient.weight_kg:g} kg, {len(s.meals.daily)} daily meals, skip_prob {s.bolus.skip_prob:g}, "
+        f"{who(s)}, {len(s.meals.daily)} daily meals, skip_prob {s.bolus.skip_prob:g}, "
         f"sensor {s.sensor.kind}, {len(s.control.actions)} actions, reward {s.reward.kind}, "
         f"guard {'none' if s.guard is None else s.guard.kind}"
     )

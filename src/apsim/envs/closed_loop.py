@@ -16,8 +16,28 @@ import numpy as np
 from apsim.envs.guards import Guard
 from apsim.envs.observation import ObservationExtras
 from apsim.episode import Sensor, clip_basal, meal_inputs, sample_cgm_noise, sample_meal_plan
+from apsim.episode.seeding import training_patient
 from apsim.scenario.models import Scenario
+from apsim.scenario.patients import member_parameters
 from apsim.sim import PatientParameters, Simulator
+
+
+class CohortPatients:
+    """A scenario's cohort (``patients:``) as the closed loop runs it: one simulator over
+    every member, built once, from which each episode slot takes its patient's rows."""
+
+    def __init__(self, scenario: Scenario):
+        members = scenario.patients.members
+        self.names = [m.name for m in members]
+        self.sim = Simulator(member_parameters(members), variant=scenario.model.variant)
+        self.carb_ratio = np.array([m.carb_ratio_g_per_U for m in members], dtype=np.float64)
+        row = {name: i for i, name in enumerate(self.names)}
+        self.train_rows = np.array([row[name] for name in scenario.patients.train], dtype=np.int64)
+
+    def rows(self, names: list[str]) -> np.ndarray:
+        """The members' rows of ``names`` (each must be a member)."""
+        row = {name: i for i, name in enumerate(self.names)}
+        return np.array([row[name] for name in names], dtype=np.int64)
 
 
 @dataclass
@@ -39,6 +59,10 @@ class ClosedLoop:
     (:attr:`trajectory`), as written to ``bg.csv``: plasma glucose at minute t, and the
     inputs held over [t, t+1) (``guarded``: 1 where the guard overrode the policy's rate).
     ``guard`` is the scenario's guard, built by the caller (None: off).
+
+    With a cohort (``scenario.patients``) each slot runs one member per episode: a training
+    patient drawn from the episode's child stream (:func:`apsim.episode.seeding.training_patient`),
+    or the patient :meth:`reset` is told; :attr:`patient` holds each slot's member row.
     """
 
     def __init__(self, scenario: Scenario, n: int, record: bool = False, guard: Guard | None = None):
@@ -46,7 +70,12 @@ class ClosedLoop:
         self.n = n
         self.step_min = scenario.control.step_min
         self.duration = scenario.duration_min
-        params = PatientParameters.from_weights(np.full(n, scenario.patient.weight_kg), scenario.patient.params)
+        self.cohort = CohortPatients(scenario) if scenario.patients is not None else None
+        if self.cohort is None:
+            params = PatientParameters.from_weights(np.full(n, scenario.patient.weight_kg), scenario.patient.params)
+        else:
+            params = self.cohort.sim.params.take(np.full(n, self.cohort.train_rows[0]))
+        self.patient = np.full(n, -1 if self.cohort is None else self.cohort.train_rows[0], dtype=np.int64)
         self.sim = Simulator(params, variant=scenario.model.variant)
         self.b_star = self.sim.b_star
         self.sensor = Sensor(scenario.sensor.kind, n)
@@ -73,15 +102,26 @@ class ClosedLoop:
     def n_steps(self) -> int:
         return self.duration // self.step_min
 
-    def reset(self, index: np.ndarray, rngs: list[np.random.Generator]) -> None:
-        """Start new episodes for the patients in ``index``, drawing from ``rngs`` (one each).
+    def reset(self, index: np.ndarray, rngs: list[np.random.Generator], patients: np.ndarray | None = None) -> None:
+        """Start new episodes for the slots in ``index``, drawing from ``rngs`` (one each).
 
         Each generator draws the meal plan first, then (for the ``noise`` sensor) the CGM
-        error trace. The patients start at the steady state under b*.
+        error trace. The patients start at the steady state under b*. With a cohort,
+        ``patients`` gives each slot's member row; without it, each slot runs a training
+        patient drawn from its generator's child stream.
         """
         index = np.asarray(index, dtype=np.int64)
-        for i, rng in zip(index, rngs, strict=True):
-            plan = sample_meal_plan(self.scenario, rng)
+        ratios = [None] * index.size
+        if self.cohort is not None:
+            if patients is None:
+                draws = [training_patient(rng, self.cohort.train_rows.size) for rng in rngs]
+                patients = self.cohort.train_rows[np.asarray(draws, dtype=np.int64)]
+            self._assign(index, np.asarray(patients, dtype=np.int64))
+            ratios = self.cohort.carb_ratio[self.patient[index]]
+        elif patients is not None:
+            raise ValueError("reset(patients=...) needs a scenario with a cohort (patients:)")
+        for i, rng, ratio in zip(index, rngs, ratios, strict=True):
+            plan = sample_meal_plan(self.scenario, rng, ratio)
             self.meal_plans[i] = plan
             self.carbs[i], self.bolus[i] = meal_inputs(plan, self.duration, self.scenario.meals.duration_min)
             if self.noise is not None:
@@ -102,6 +142,17 @@ class ClosedLoop:
                 values[index] = 0.0
             self.trajectory["bg_mgdl"][index, 0] = bg0
             self.trajectory["cgm_mgdl"][index, 0] = cgm0
+
+    def _assign(self, index: np.ndarray, rows: np.ndarray) -> None:
+        """Slots ``index`` run the cohort members ``rows`` from now on."""
+        self.patient[index] = rows
+        self.sim.assign(index, self.cohort.sim, rows)
+
+    def patient_names(self) -> list[str]:
+        """Each slot's patient: a cohort member's name, or the single patient's label."""
+        if self.cohort is None:
+            return [self.scenario.patient.label] * self.n
+        return [self.cohort.names[row] for row in self.patient]
 
     def observation(self) -> np.ndarray:
         """(n, obs_dim) float32: CGM [mg/dL] then basal rates [mU/min], oldest first, then any
@@ -181,6 +232,7 @@ class ClosedLoop:
     def get_state(self) -> dict:
         """Everything needed to continue the current episodes exactly (numpy arrays)."""
         state = {
+            "patient": self.patient.copy(),
             "sim": self.sim.state.copy(),
             "carbs": self.carbs.copy(),
             "bolus": self.bolus.copy(),
@@ -198,6 +250,8 @@ class ClosedLoop:
         return state
 
     def set_state(self, state: dict) -> None:
+        if self.cohort is not None:
+            self._assign(np.arange(self.n), np.asarray(state["patient"], dtype=np.int64))
         self.sim.state = np.asarray(state["sim"])
         for name in ("carbs", "bolus", "minute", "cgm_history", "rate_history"):
             getattr(self, name)[:] = np.asarray(state[name])

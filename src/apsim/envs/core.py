@@ -91,8 +91,10 @@ class EnvCore:
             return self.multipliers[index] * self.loop.b_star
         return np.asarray(actions, dtype=np.float64).reshape(self.loop.n)
 
-    def reset(self, index: np.ndarray, rngs: list[np.random.Generator]) -> None:
-        self.loop.reset(index, rngs)
+    def reset(self, index: np.ndarray, rngs: list[np.random.Generator], patients: np.ndarray | None = None) -> None:
+        """Start new episodes in slots ``index`` (``patients``: their cohort members' rows,
+        see :meth:`ClosedLoop.reset`)."""
+        self.loop.reset(index, rngs, patients)
         self.steps[index] = 0
 
     def step(self, actions: np.ndarray):

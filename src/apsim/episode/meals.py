@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from apsim.episode.seeding import child_stream
 from apsim.scenario.models import Scenario
 
 MINUTES_PER_DAY = 1440
@@ -54,22 +55,8 @@ class MealPlan:
 
 
 def skip_stream(rng: np.random.Generator) -> np.random.Generator:
-    """The child stream of the per-episode bolus skip, read from ``rng`` without drawing.
-
-    ``Generator(PCG64(SeedSequence([*words, SKIP_TAG])))``, where ``words`` are the four
-    32-bit words, least significant first, of the 128-bit PCG64 state integer
-    ``rng.bit_generator.state["state"]["state"]``. Only PCG64-family bit generators (the
-    ones apsim and gymnasium seed) are supported.
-    """
-    state = rng.bit_generator.state
-    inner = state.get("state")
-    value = inner.get("state") if isinstance(inner, dict) else None
-    if not isinstance(value, int):
-        raise TypeError(
-            f"bolus.skip_mode per_episode needs a PCG64 generator (got {state.get('bit_generator', '?')})"
-        )
-    words = [(value >> (32 * i)) & 0xFFFFFFFF for i in range(4)]
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([*words, SKIP_TAG])))
+    """The child stream of the per-episode bolus skip (:func:`child_stream` with ``SKIP_TAG``)."""
+    return child_stream(rng, SKIP_TAG, "bolus.skip_mode per_episode")
 
 
 def _candidates(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,14 +82,16 @@ def _one_skipped(child: np.random.Generator, n_meals: int, skip_prob: float) -> 
     return skipped
 
 
-def sample_meal_plan(scenario: Scenario, rng: np.random.Generator) -> MealPlan:
+def sample_meal_plan(scenario: Scenario, rng: np.random.Generator,
+                     carb_ratio_g_per_U: float | None = None) -> MealPlan:
     """Draw one episode's meals and boluses from ``rng``.
 
     Amounts get U(−noise, +noise) g (clipped at 0 g); times move by one of the listed
     shifts; the estimate is the true amount × (1 + U(−e, +e)) and the bolus is
-    estimate / carb ratio [U], given in mU. Meals falling outside [0, duration), and with
-    ``repeat_daily: false`` the meals of days after the first, are dropped. Boluses are
-    skipped per ``bolus.skip_mode`` (module docstring).
+    estimate / carb ratio [U], given in mU. The carb ratio is ``carb_ratio_g_per_U`` (a
+    cohort patient's own) or else the scenario's ``bolus.carb_ratio_g_per_U``. Meals falling
+    outside [0, duration), and with ``repeat_daily: false`` the meals of days after the
+    first, are dropped. Boluses are skipped per ``bolus.skip_mode`` (module docstring).
     """
     meals, bolus = scenario.meals, scenario.bolus
     child = skip_stream(rng) if bolus.skip_mode == "per_episode" else None  # before any draw
@@ -122,7 +111,8 @@ def sample_meal_plan(scenario: Scenario, rng: np.random.Generator) -> MealPlan:
         skipped = skip_u[kept] < bolus.skip_prob
     else:
         skipped = _one_skipped(child, int(kept.sum()), bolus.skip_prob)
-    bolus_mU = np.where(skipped, 0.0, 1000.0 * estimate[kept] / bolus.carb_ratio_g_per_U)
+    ratio = bolus.carb_ratio_g_per_U if carb_ratio_g_per_U is None else carb_ratio_g_per_U
+    bolus_mU = np.where(skipped, 0.0, 1000.0 * estimate[kept] / ratio)
     return MealPlan(minutes[kept], carbs[kept], bolus_mU, skipped)
 
 

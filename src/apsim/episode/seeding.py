@@ -5,6 +5,9 @@
   paired episode by episode, and one episode can be replayed alone from (s, k).
 - Training streams are spawned from ``SeedSequence([seed, TRAINING_TAG, purpose])``, a
   different tag, so they never collide with evaluation streams.
+- Settings that need draws of their own (a per-episode bolus skip, a cohort's training
+  patient) take them from a child stream of the episode's generator (:func:`child_stream`),
+  which never shifts the episode's other draws.
 """
 
 from __future__ import annotations
@@ -38,3 +41,33 @@ def training_env_seed(seed: int) -> int:
 def training_agent_seed(seed: int) -> int:
     """The integer that seeds the agent (network initialisation, exploration, replay sampling)."""
     return _training_int(seed, _AGENT)
+
+
+def child_stream(rng: np.random.Generator, tag: int, purpose: str = "a child stream") -> np.random.Generator:
+    """A child stream of ``rng`` for one purpose, read from its state without drawing.
+
+    ``Generator(PCG64(SeedSequence([*words, tag])))``, where ``words`` are the four 32-bit
+    words, least significant first, of the 128-bit PCG64 state integer
+    ``rng.bit_generator.state["state"]["state"]``: a pure function of the state at the start
+    of the episode, so its draws shift none of ``rng``'s. Only PCG64-family bit generators
+    (the ones apsim and gymnasium seed) are supported; ``purpose`` names the setting that
+    needs the stream in the error.
+    """
+    state = rng.bit_generator.state
+    inner = state.get("state")
+    value = inner.get("state") if isinstance(inner, dict) else None
+    if not isinstance(value, int):
+        raise TypeError(f"{purpose} needs a PCG64 generator (got {state.get('bit_generator', '?')})")
+    words = [(value >> (32 * i)) & 0xFFFFFFFF for i in range(4)]
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([*words, tag])))
+
+
+#: Tag mixed into the seed of the per-episode patient stream ("PATI" in ASCII).
+PATIENT_TAG = 0x50415449
+
+
+def training_patient(rng: np.random.Generator, count: int) -> int:
+    """Which of ``count`` training patients a training episode starting with ``rng`` runs:
+    one draw from the child stream ``child_stream(rng, PATIENT_TAG)``, so the episode's own
+    draws (meals, sensor errors) are those of a single-patient scenario."""
+    return int(child_stream(rng, PATIENT_TAG, "a cohort scenario").integers(count))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -46,13 +46,18 @@ class Evaluation(_Strict):
 
     ``selection_seed`` (optional) evaluates every run once more on another seed, into
     ``selection/``: a choice made on those episodes (e.g. the winning arm of a study) is
-    then reported on ``seed``'s episodes, which it never saw.
+    then reported on ``seed``'s episodes, which it never saw. ``patients`` and
+    ``bg_episodes`` are ``apsim evaluate``'s ``--patients`` and ``--bg-episodes``.
     """
 
     episodes: Annotated[int, Field(ge=1)] = 100
     seed: Annotated[int, Field(ge=0)] = 1000
     skip_probs: list[Annotated[float, Field(ge=0, le=1)]] = Field(default_factory=lambda: [0.0], min_length=1)
     selection_seed: Annotated[int, Field(ge=0)] | None = None
+    patients: Literal["train", "test", "all"] = Field(
+        "test", description="With a cohort scenario: the patients judged, `episodes` each (training uses train).")
+    bg_episodes: Annotated[int, Field(ge=1)] | None = Field(
+        None, description="Episodes of each patient kept in bg.csv (default: all).")
 
     @field_validator("selection_seed")
     @classmethod

@@ -113,7 +113,8 @@ def expected_evaluation(run: Run, experiment: Experiment, scenario: Scenario, sk
     return evaluation_record(run.algo, run.config, scenario.with_skip_prob(skip_prob),
                              episodes=experiment.evaluation.episodes,
                              seed=experiment.evaluation.seed if seed is None else seed,
-                             run=run.train_dir, train_seed=run.seed)
+                             run=run.train_dir, train_seed=run.seed, patients=experiment.evaluation.patients,
+                             bg_episodes=experiment.evaluation.bg_episodes)
 
 
 def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmRegistry, out: Path, *,
@@ -315,7 +316,8 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
                     evaluate_run(policy, run.algo, config_record, scenario.with_skip_prob(skip_prob),
                                  episodes=experiment.evaluation.episodes, seed=seed, out=eval_dir, overwrite=True,
                                  run=run.train_dir, plugin_versions=versions, train_seed=run.seed, rewards=rewards,
-                                 guards=guards)
+                                 guards=guards, patients=experiment.evaluation.patients,
+                                 bg_episodes=experiment.evaluation.bg_episodes)
         if queue is not None:
             queue.put((index, experiment.steps))
         return JobOutcome(job, True, seconds=time.perf_counter() - started, skipped=skipped, notes=notes)

@@ -26,6 +26,12 @@ are not pooled with the test evaluations either: when any are found, the report 
 ``selection.csv`` and ``selection.md`` and a selection section in index.md, and the
 comparison uses the test evaluations (or, for a folder that holds selection runs only, the
 selection runs, as index.md then says).
+
+When any compared evaluation ran more than one patient (a cohort scenario), the report also
+writes ``patients.csv`` and ``patients.md`` (one row per scenario, skip probability,
+algorithm and patient, see :func:`apsim.report.tables.patient_rows`), ``patient_tir.png``
+(one point per patient and algorithm) and a per-patient section in index.md; a report
+without such evaluations has none of them.
 """
 
 from __future__ import annotations
@@ -48,12 +54,15 @@ from apsim.report.selection import SELECTION_FILES, select_arm, selection_markdo
 from apsim.report.tables import (
     PAIRED_COLUMNS,
     PAIRED_METRICS,
+    PATIENT_COLUMNS,
     algorithm_rank,
     best_values,
     comparison_rows,
     group_evaluations,
+    has_cohort,
     is_ranked,
     paired_rows,
+    patient_rows,
     scenario_rank,
 )
 
@@ -66,13 +75,15 @@ CONSENSUS_COLUMNS = ("tir_mean", "gap_closed", "titr_mean", "tbr70_mean", "hypo7
 REPORT_RECORD = "report.json"
 """apsim's mark on a report directory: only a directory holding it may be rewritten."""
 REPORT_FILES = ("index.md", "comparison.csv", "comparison.md", "paired.csv", "learning_curves.png",
-                "eval_curves.png", "mean_bg_grid.png", "agp.png", *SELECTION_FILES)
+                "eval_curves.png", "mean_bg_grid.png", "agp.png", *SELECTION_FILES, "patients.csv", "patients.md",
+                "patient_tir.png")
 FIGURE_CAPTIONS = (("learning_curves.png", "Learning curves"),
                    ("eval_curves.png", "Greedy evaluation during training"),
-                   ("mean_bg_grid.png", "Mean BG"), ("agp.png", "Ambulatory glucose profile"))
+                   ("mean_bg_grid.png", "Mean BG"), ("agp.png", "Ambulatory glucose profile"),
+                   ("patient_tir.png", "TIR per patient"))
 
 __all__ = ["build_report", "check_report_dir", "comparison_markdown", "index_markdown", "markdown_table",
-           "md_escape", "paired_markdown"]
+           "md_escape", "paired_markdown", "patients_markdown"]
 
 
 def _cell(row: dict, name: str, best: dict[tuple[str, float, str], float]) -> str:
@@ -136,6 +147,70 @@ def paired_markdown(rows: list[dict]) -> str:
         body.append(f"| {md_escape(r['scenario'])} | {md_escape(r['algo'])} | {_as_stored(r['skip_prob']):g} | "
                     f"{r['n_seeds']} | " + " | ".join(cells) + " |")
     return "\n".join([head, rule, *body])
+
+
+PATIENTS_TEXT = ("One row per scenario, skip probability, algorithm and patient: the patient's mean per-episode "
+                 "TIR, TBR < 70 and < 54 mg/dL (%) and mean glucose (mg/dL) over its episodes of every training "
+                 "seed's run (n = seeds, episodes = all of them), TIR ± the SD over seeds of each seed's mean "
+                 "(ddof 1), and its level-2 (< 54 mg/dL) hypoglycaemia events summed over those episodes. The "
+                 "patients of one evaluation face the same meals (episode k of each draws from the same seed).")
+
+
+def _number(value: object, digits: int = 2) -> str:
+    """``value`` as patients.csv stores it, to ``digits`` decimals; – for NaN."""
+    value = _as_stored(value)
+    return "–" if math.isnan(value) else f"{value:.{digits}f}"
+
+
+def patients_markdown(rows: list[dict], level: int = 1) -> str:
+    """The per-patient rows (:func:`~apsim.report.tables.patient_rows`) as a table under a heading of ``level``."""
+    head = ("| scenario | algo | skip | patient | n | episodes | tir_mean | tbr70_mean | tbr54_mean | hypo54_events "
+            "| mean_bg_mean |")
+    rule = "|" + "---|" * 11
+    body = []
+    for r in rows:
+        tir, sd = _number(r["tir_mean"]), _number(r["tir_seed_sd"])
+        body.append(f"| {md_escape(r['scenario'])} | {md_escape(r['algo'])} | {_as_stored(r['skip_prob']):g} | "
+                    f"{md_escape(r['patient'])} | {r['n_seeds']} | {r['n_episodes']} | "
+                    f"{tir if sd == '–' else f'{tir} ± {sd}'} | {_number(r['tbr70_mean'])} | "
+                    f"{_number(r['tbr54_mean'])} | {_number(r['hypo54_events'], 0)} | {_number(r['mean_bg_mean'])} |")
+    return "\n".join([f"{'#' * level} Per patient", "", PATIENTS_TEXT, "", head, rule, *body, ""])
+
+
+def _patient_groups(rows: list[dict]) -> dict[tuple[str, str, float], list[float]]:
+    """``(scenario, algo, skip) -> each patient's tir_mean`` (as patients.csv stores it), in the rows' order."""
+    groups: dict[tuple[str, str, float], list[float]] = defaultdict(list)
+    for r in rows:
+        groups[(str(r["scenario"]), str(r["algo"]), float(r["skip_prob"]))].append(_as_stored(r["tir_mean"]))
+    return dict(groups)
+
+
+def _patient_panels(rows: list[dict]) -> dict[str, dict[str, list[float]]]:
+    """The panels of ``patient_tir.png``: ``scenario -> algorithm label -> each patient's TIR``;
+    the scenario is "" when the rows hold one, the label carries the skip probability when they hold several."""
+    groups = _patient_groups(rows)
+    several = len({c for c, _, _ in groups}) > 1
+    skips = {s for _, _, s in groups}
+    panels: dict[str, dict[str, list[float]]] = defaultdict(dict)
+    for (scenario, algo, skip), tir in groups.items():
+        panels[scenario if several else ""][_panel_label(scenario, algo, skip, {scenario}, skips)] = tir
+    return dict(panels)
+
+
+def _patient_ranges(rows: list[dict]) -> list[str]:
+    """One line per (scenario, algo, skip) of the rows: the range of its patients' TIR, e.g.
+    "basal: 54.5–91.5 % over 10 patients"."""
+    groups = _patient_groups(rows)
+    scenarios, skips = {c for c, _, _ in groups}, {s for _, _, s in groups}
+    lines = []
+    for (scenario, algo, skip), tir in groups.items():
+        values = np.array(tir)
+        values = values[~np.isnan(values)]
+        span = f"{values.min():.1f}–{values.max():.1f} %" if values.size else "–"
+        plural = "patient" if len(tir) == 1 else "patients"
+        label = md_escape(_panel_label(scenario, algo, skip, scenarios, skips))
+        lines.append(f"{label}: {span} over {len(tir)} {plural}")
+    return lines
 
 
 def _panel_label(scenario: str, algo: str, skip: float, scenarios: set[str], skips: set[float]) -> str:
@@ -239,6 +314,14 @@ def build_report(
                                                               ncols=ncols)
         written["agp.png"] = plots.plot_agp(out / "agp.png", panels, f"{title}: ambulatory glucose profile\n"
                                             f"{_agp_window_text(compared)}", ncols=ncols)
+    patients = patient_rows(group_evaluations(compared, order, scenarios)) if has_cohort(compared) else []
+    if patients:
+        written["patients.csv"] = write_csv(out / "patients.csv", PATIENT_COLUMNS,
+                                            [[r[c] for c in PATIENT_COLUMNS] for r in patients])
+        written["patients.md"] = write_text(out / "patients.md", patients_markdown(patients))
+        written["patient_tir.png"] = plots.plot_patient_tir(
+            out / "patient_tir.png", _patient_panels(patients),
+            f"{title}: TIR per patient (mean over its episodes and seeds)")
     if trainings:
         written["learning_curves.png"] = plots.plot_learning_curves(
             out / "learning_curves.png", _curves(trainings, order, scenarios), f"{title}: training returns"
@@ -256,7 +339,8 @@ def build_report(
     figures = [(name, f"{caption}, {_agp_window_text(compared)}" if name == "agp.png" else caption)
                for name, caption in FIGURE_CAPTIONS if name in written]
     index = index_markdown(title, len(evaluations), len(trainings), rows, paired, figures,
-                           [_relative(p, folders) for p in left_out], notes=notes, selection=selection)
+                           [_relative(p, folders) for p in left_out], notes=notes, selection=selection,
+                           patients=patients)
     written["index.md"] = write_text(out / "index.md", index)
     written[REPORT_RECORD] = write_json(out / REPORT_RECORD,
                                         {"command": "report", "title": title, "files": sorted([*written, REPORT_RECORD])})
@@ -307,11 +391,13 @@ def _relative(path: Path, folders: list[Path]) -> str:
 def index_markdown(
     title: str, n_evaluations: int, n_trainings: int, rows: list[dict], paired: list[dict],
     figures: list[tuple[str, str]], left_out: list[str] = (), *, notes: list[str] = (),
-    selection: tuple[list[dict], str | None] | None = None,
+    selection: tuple[list[dict], str | None] | None = None, patients: list[dict] = (),
 ) -> str:
     """index.md: notes on the runs' scenarios, the comparison tables, the paired table, the
-    arm selection (``(rows, winner)`` of :func:`~apsim.report.selection.select_arm`), the
-    ``(file, caption)`` figures and the runs left out because they did not finish."""
+    range of TIR over patients of the ``patients`` rows (:func:`~apsim.report.tables.patient_rows`;
+    no section without them), the arm selection (``(rows, winner)`` of
+    :func:`~apsim.report.selection.select_arm`), the ``(file, caption)`` figures and the runs
+    left out because they did not finish."""
     parts = [f"# {md_escape(title)}", "", f"Built by apsim {__version__} from saved CSVs of {n_evaluations} evaluation(s) "
              f"and {n_trainings} training run(s).", ""]
     if rows:
@@ -328,6 +414,15 @@ def index_markdown(
                   "Mean per-episode difference (algorithm − basal, percentage points; oracle included) on the "
                   "same evaluation episodes of the same scenario, with a bootstrap 95 % CI.", "",
                   paired_markdown(paired), ""]
+    if patients:
+        parts += ["## Per patient", "",
+                  "Range of TIR over patients, from the lowest to the highest (each patient's TIR is its mean "
+                  "per-episode TIR over its episodes of every training seed's run; the patients of one evaluation "
+                  "face the same meals):", "",
+                  *(f"- {line}" for line in _patient_ranges(patients)), "",
+                  "[patients.md](patients.md) and patients.csv list every patient, with the SD over seeds, "
+                  "TBR < 70 and < 54 mg/dL, level-2 events and mean glucose; the figure TIR per patient shows "
+                  "one point per patient.", ""]
     if selection is not None:
         parts += [selection_markdown(*selection, level=2).rstrip("\n"), ""]
     for name, caption in figures:

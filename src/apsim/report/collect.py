@@ -49,6 +49,10 @@ class EvaluationRun:
     """The recorded scenario (validated, without its name and skip probability) as canonical JSON."""
     selection: bool = False
     """Whether the run is a selection evaluation (``.../selection/<arm>/<run>/``)."""
+    patients: list[str] | None = None
+    """Each episode's patient (``episodes.csv``'s ``patient`` column; None in older runs)."""
+    bg_kept: np.ndarray | None = None
+    """The episodes ``bg.csv`` holds when the evaluation kept only some (``--bg-episodes``)."""
 
     def bg_episodes(self) -> np.ndarray:
         """Plasma glucose [mg/dL] per episode and minute, (episodes, minutes), from bg.csv.
@@ -56,11 +60,12 @@ class EvaluationRun:
         Only the columns ``episode``, ``minute`` and ``bg_mgdl`` are parsed, found by their
         header names, so the other columns may be anything: round 2 appends ``guarded``
         (0/1) and ``patient`` (a name, text) to the round-1 columns (SPEC §7). The file must
-        hold every minute of every episode its record names; anything else (a truncated or
-        foreign file) is an InputError naming it.
+        hold every minute of every episode its record names (with ``--bg-episodes``, of the
+        episodes it kept); anything else (a truncated or foreign file) is an InputError naming it.
         """
         path = self.path / RunDir.BG
-        n = len(self.episodes["episode"])
+        kept = np.arange(len(self.episodes["episode"])) if self.bg_kept is None else self.bg_kept
+        n = kept.size
         try:
             with open(path, encoding="utf-8") as handle:
                 header = handle.readline().strip().split(",")
@@ -73,7 +78,7 @@ class EvaluationRun:
         if table.shape[0] != n * self.minutes:
             raise InputError(f"{path}: {table.shape[0]} rows, but its run has {n} episodes × {self.minutes} minutes "
                              f"= {n * self.minutes}; the file is truncated or not this run's")
-        expected_episode = np.repeat(np.arange(n), self.minutes)
+        expected_episode = np.repeat(kept, self.minutes)
         expected_minute = np.tile(np.arange(self.minutes), n)
         if not (np.array_equal(table[:, 0], expected_episode) and np.array_equal(table[:, 1], expected_minute)):
             raise InputError(f"{path}: episode and minute columns are not in the order apsim writes them")
@@ -126,6 +131,12 @@ def _numeric_columns(path: Path, header: list[str], rows: list[list[str]], text:
     return columns
 
 
+def _draws(path: Path, header: list[str], rows: list[list[str]]) -> np.ndarray:
+    """Each episode's draw index k (``draw``, else ``episode`` for files without it)."""
+    name = "draw" if "draw" in header else "episode"
+    return _numeric_columns(path, [name], [[row[header.index(name)]] for row in rows])[name]
+
+
 def read_evaluation(path: Path, record: EvaluationRecord | None = None) -> EvaluationRun:
     run = RunDir(path)
     record = record or run.read_record()
@@ -139,9 +150,11 @@ def read_evaluation(path: Path, record: EvaluationRecord | None = None) -> Evalu
     summary = {k: float(v[0]) for k, v in _numeric_columns(summary_path, header, rows, ("algo", "scenario")).items()}
     episodes_path = run / RunDir.EPISODES
     ep_header, ep_rows = _numeric_table(episodes_path, ("episode",))
-    if len(ep_rows) != record.episodes:
-        raise InputError(f"{episodes_path}: {len(ep_rows)} rows, but its run has {record.episodes} episodes")
     scenario = _recorded_scenario(run, record.scenario)
+    n_patients = 1 if scenario.patients is None or record.patients is None else len(scenario.patients.names(record.patients))
+    if len(ep_rows) != record.episodes * n_patients:
+        raise InputError(f"{episodes_path}: {len(ep_rows)} rows, but its run has {record.episodes * n_patients} episodes")
+    patients = [row[ep_header.index("patient")] for row in ep_rows] if "patient" in ep_header else None
     return EvaluationRun(
         path=path,
         algo=raw["algo"],
@@ -149,7 +162,10 @@ def read_evaluation(path: Path, record: EvaluationRecord | None = None) -> Evalu
         train_seed=record.train_seed,
         eval_seed=record.seed,
         summary=summary,
-        episodes=_numeric_columns(episodes_path, ep_header, ep_rows),
+        episodes=_numeric_columns(episodes_path, ep_header, ep_rows, ("patient",)),
+        patients=patients,
+        bg_kept=None if record.bg_episodes is None else np.flatnonzero(
+            _draws(episodes_path, ep_header, ep_rows) < record.bg_episodes),
         minutes=scenario.duration_min,
         scenario=scenario.name,
         scenario_name=scenario.name,

@@ -1,4 +1,5 @@
-"""The comparison table (mean ± SD across seeds) and the paired comparison against basal.
+"""The comparison table (mean ± SD across seeds), the paired comparison against basal and
+the per-patient table.
 
 Rows are grouped by scenario first (for an experiment with arms, the arm; see
 :attr:`~apsim.report.collect.EvaluationRun.scenario`), so runs of different scenarios are
@@ -8,6 +9,10 @@ algorithms paired against ``basal``, within one scenario and skip probability: t
 patients facing the same meals. ``gap_closed`` places each row between the two references:
 ``basal`` (the patient's fixed optimal basal rate, the floor) and ``oracle`` (a clairvoyant
 model-predictive controller, the ceiling).
+
+For evaluations of a cohort, :func:`patient_rows` breaks each row down by patient (the
+patients of a cohort evaluation face the same meals: episode k of each draws from the same
+seed), so that a patient the algorithm fails stands out from the mean.
 """
 
 from __future__ import annotations
@@ -48,6 +53,10 @@ PAIRED_COLUMNS = ("scenario", "algo", "skip_prob", "n_seeds", "n_episodes",
 
 GroupKey = tuple[str, str, float]
 """(scenario, algorithm, skip probability)."""
+
+#: The columns of a :func:`patient_rows` row, in the order patients.csv writes them.
+PATIENT_COLUMNS = ("scenario", "algo", "skip_prob", "patient", "n_seeds", "n_episodes", "tir_mean", "tir_seed_sd",
+                   "tbr70_mean", "tbr54_mean", "hypo54_events", "mean_bg_mean")
 
 
 def algorithm_rank(order: list[str] | None = None):
@@ -200,3 +209,54 @@ def paired_rows(
             row.update({f"{name}_diff": float(diffs.mean()), f"{name}_ci_low": low, f"{name}_ci_high": high})
         rows.append(row)
     return rows
+
+
+def has_cohort(evaluations: list[EvaluationRun]) -> bool:
+    """Whether any of ``evaluations`` ran more than one patient (its episodes name several)."""
+    return any(run.patients is not None and len(set(run.patients)) > 1 for run in evaluations)
+
+
+def patient_rows(groups: dict[GroupKey, list[EvaluationRun]]) -> list[dict[str, object]]:
+    """One row of :data:`PATIENT_COLUMNS` per group of :func:`group_evaluations` (in its
+    order) and patient (in the order the runs ran them).
+
+    A patient's ``n_seeds`` is the number of the group's runs (one per training seed) that
+    ran it and ``n_episodes`` its episodes over all of them. ``tir_mean``, ``tbr70_mean``,
+    ``tbr54_mean`` [%] and ``mean_bg_mean`` [mg/dL] are means over those episodes;
+    ``tir_seed_sd`` is the SD (ddof 1; NaN for one seed) over seeds of each seed's mean
+    per-episode TIR of the patient; ``hypo54_events`` is the sum of level-2 events over
+    those episodes. A metric that some run's episodes.csv lacks is NaN. Runs whose
+    episodes.csv names no patient (written by older versions) have no rows.
+    """
+    rows = []
+    for (scenario, algo, skip), runs in groups.items():
+        runs = [run for run in runs if run.patients is not None]
+        for name in dict.fromkeys(p for run in runs for p in run.patients):
+            mine = [(run, np.array([p == name for p in run.patients])) for run in runs if name in run.patients]
+            tir = _patient_values(mine, "tir")
+            seed_tir = np.array([] if tir is None else [v.mean() for v in tir])
+            rows.append({
+                "scenario": scenario, "algo": algo, "skip_prob": skip, "patient": name,
+                "n_seeds": len(mine), "n_episodes": int(sum(mask.sum() for _, mask in mine)),
+                "tir_mean": _pooled(mine, "tir"),
+                "tir_seed_sd": float(seed_tir.std(ddof=1)) if seed_tir.size > 1 else math.nan,
+                "tbr70_mean": _pooled(mine, "tbr70"), "tbr54_mean": _pooled(mine, "tbr54"),
+                "hypo54_events": _pooled(mine, "hypo54_events", total=True), "mean_bg_mean": _pooled(mine, "mean_bg"),
+            })
+    return rows
+
+
+def _patient_values(mine: list[tuple[EvaluationRun, np.ndarray]], metric: str) -> list[np.ndarray] | None:
+    """``metric`` of one patient's episodes in each ``(run, mask)``, or None if a run lacks it."""
+    if any(metric not in run.episodes for run, _ in mine):
+        return None
+    return [run.episodes[metric][mask] for run, mask in mine]
+
+
+def _pooled(mine: list[tuple[EvaluationRun, np.ndarray]], metric: str, total: bool = False) -> float:
+    """The mean (or, with ``total``, the sum) of ``metric`` over one patient's episodes in every run."""
+    found = _patient_values(mine, metric)
+    if found is None:
+        return math.nan
+    joined = np.concatenate(found)
+    return float(joined.sum() if total else joined.mean())

@@ -41,8 +41,11 @@ def eval_curve_rows(policy: Policy, scenario: Scenario, step: int, episodes: int
                     rewards: RewardRegistry | None = None, guards: GuardRegistry | None = None) -> list[list]:
     """The ``eval_curve.csv`` rows of one greedy evaluation of ``policy`` at ``step`` (on the
     guarded system when the scenario has a guard)."""
+    # With a cohort, episode k runs training patient k (cycling): the held-out patients stay unseen.
+    patients = "test" if scenario.patients is None else [
+        scenario.patients.train[k % len(scenario.patients.train)] for k in range(episodes)]
     result = evaluate_policy(policy, scenario, episodes, rewards=rewards, rngs=eval_curve_rngs(episodes),
-                             guards=guards)
+                             guards=guards, patients=patients)
     glucose = result.trajectory["cgm_mgdl" if scenario.sensor.metrics_on == "cgm" else "bg_mgdl"]
     tir = metrics.time_in_range(glucose, metrics.RANGE_LOW, metrics.RANGE_HIGH)
     tbr = metrics.time_below(glucose, metrics.RANGE_LOW)

@@ -26,11 +26,12 @@ from apsim.envs.core import EnvCore
 from apsim.envs.guards import GuardRegistry
 from apsim.envs.rewards import RewardRegistry
 from apsim.errors import InputError
-from apsim.episode.seeding import evaluation_rngs
+from apsim.episode.seeding import evaluation_rng, evaluation_rngs
 from apsim.policy import EpisodeFuture, Patients, PlantState, Policy, is_clairvoyant
 from apsim.resources import check_memory
 from apsim.runs.rundir import EvaluationRecord, RunDir, package_versions
 from apsim.scenario.models import Scenario
+from apsim.sim import PatientParameters
 
 TRAJECTORY_COLUMNS = ("bg_mgdl", "basal_mU_min", "bolus_mU", "carbs_g", "cgm_mgdl", "guarded")
 """Per-minute trajectories an evaluation records, in the order of ``bg.csv``'s columns."""
@@ -42,8 +43,8 @@ BG_COLUMNS = ("episode", "minute", *TRAJECTORY_COLUMNS, "patient")
 
 @dataclass
 class EvaluationResult:
-    """Per-minute trajectories (each (episodes, duration_min)), returns, seeds and each
-    episode's patient name."""
+    """Per-minute trajectories (each (episodes, duration_min)), returns, seeds, each
+    episode's patient name and its draw index k (it drew from ``SeedSequence([seed, k])``)."""
 
     scenario: Scenario
     seed: int
@@ -51,6 +52,12 @@ class EvaluationResult:
     returns: np.ndarray
     b_star: np.ndarray
     patients: list[str]
+    draws: np.ndarray | None = None
+
+    @property
+    def draw(self) -> np.ndarray:
+        """Episode i drew its meals and errors from ``SeedSequence([seed, draw[i]])``."""
+        return np.arange(self.episodes) if self.draws is None else self.draws
 
     @property
     def episodes(self) -> int:
@@ -82,8 +89,15 @@ class EvaluationResult:
 def evaluate_policy(policy: Policy, scenario: Scenario, episodes: int = 100, seed: int = 1000,
                     rewards: RewardRegistry | None = None,
                     rngs: list[np.random.Generator] | None = None,
-                    guards: GuardRegistry | None = None) -> EvaluationResult:
+                    guards: GuardRegistry | None = None,
+                    patients: str | list[str] = "test") -> EvaluationResult:
     """Run ``episodes`` full episodes of ``scenario`` under ``policy`` in one batch.
+
+    With a cohort (``scenario.patients``), ``episodes`` is per patient: every patient of the
+    split ``patients`` (``train``, ``test`` or ``all``) runs episodes 0 .. episodes − 1, and
+    episode k of every patient draws from ``SeedSequence([seed, k])``, so patients are
+    paired meal for meal; the batch holds patients × episodes episodes, patient by patient.
+    ``patients`` may instead list one member per episode (then ``rngs`` gives the streams).
 
     A :class:`~apsim.policy.ClairvoyantPolicy` is also handed the episodes' future inputs
     after its reset and the true plant state at every decision.
@@ -94,10 +108,20 @@ def evaluate_policy(policy: Policy, scenario: Scenario, episodes: int = 100, see
     """
     if episodes < 1:
         raise InputError("--episodes: must be at least 1")
+    names, draws = None, None
+    if scenario.patients is not None:
+        if isinstance(patients, str):
+            names = [name for name in scenario.patients.names(patients) for _ in range(episodes)]
+            draws = np.tile(np.arange(episodes), len(names) // episodes)
+            rngs = [evaluation_rng(seed, int(k)) for k in draws] if rngs is None else rngs
+        else:
+            names = list(patients)
+        episodes = len(names)
     check_memory(evaluation_memory(scenario, episodes), f"evaluating {episodes} episodes")
     core = EnvCore(scenario, episodes, mode="eval", action_mode="rate", rewards=rewards, record=True, guards=guards)
     everyone = np.arange(episodes)
-    core.reset(everyone, evaluation_rngs(seed, episodes) if rngs is None else rngs)
+    rows = None if names is None else core.loop.cohort.rows(names)
+    core.reset(everyone, evaluation_rngs(seed, episodes) if rngs is None else rngs, rows)
     policy.reset(Patients(b_star=core.b_star.copy(), params=core.loop.sim.params, scenario=core.scenario))
     clairvoyant = is_clairvoyant(policy)
     if clairvoyant:
@@ -116,8 +140,8 @@ def evaluate_policy(policy: Policy, scenario: Scenario, episodes: int = 100, see
         reward, _, _, _ = core.step(rates)
         returns += reward
     trajectory = {name: core.loop.trajectory[name].copy() for name in TRAJECTORY_COLUMNS}
-    patients = [core.scenario.patient.label] * episodes
-    return EvaluationResult(core.scenario, seed, trajectory, returns, core.b_star.copy(), patients)
+    return EvaluationResult(core.scenario, seed, trajectory, returns, core.b_star.copy(), core.loop.patient_names(),
+                            draws)
 
 
 def evaluation_memory(scenario: Scenario, episodes: int) -> float:
@@ -134,25 +158,89 @@ BG_FORMATS = {"episode": "%d", "minute": "%d", "bg_mgdl": "%.4f", "basal_mU_min"
 """printf format of each ``bg.csv`` column (glucose to 1e-4 mg/dL, boluses to 0.01 mU)."""
 
 
-def write_bg_csv(path: Path, result: EvaluationResult) -> Path:
-    """Long format, one row per episode and minute 0..duration-1."""
+def write_bg_csv(path: Path, result: EvaluationResult, bg_episodes: int | None = None) -> Path:
+    """Long format, one row per episode and minute 0..duration-1; with ``bg_episodes``, only
+    each patient's first ``bg_episodes`` episodes (their draw index below it)."""
     n, d = result.trajectory["bg_mgdl"].shape
-    columns = {"episode": np.repeat(np.arange(n), d), "minute": np.tile(np.arange(d), n)}
-    columns.update({name: result.trajectory[name].reshape(-1) for name in TRAJECTORY_COLUMNS})
-    columns["patient"] = np.repeat(np.asarray(result.patients, dtype=object), d)
+    kept = np.arange(n) if bg_episodes is None else np.flatnonzero(result.draw < bg_episodes)
+    columns = {"episode": np.repeat(kept, d), "minute": np.tile(np.arange(d), kept.size)}
+    columns.update({name: result.trajectory[name][kept].reshape(-1) for name in TRAJECTORY_COLUMNS})
+    columns["patient"] = np.repeat(np.asarray(result.patients, dtype=object)[kept], d)
     return write_columns_csv(path, columns, BG_FORMATS)
 
 
 def write_episodes_csv(path: Path, result: EvaluationResult) -> Path:
-    """One row per episode: its index, its seed (the episode draws from
-    SeedSequence([seed, episode])), its return, and every consensus metric."""
+    """One row per episode: its index, its patient, its seed and draw (the episode draws from
+    SeedSequence([seed, draw]); draw = episode for one patient), its return, and every
+    consensus metric."""
     per_episode = result.episode_metrics()
-    header = ["episode", "seed", "return", *per_episode]
+    header = ["episode", "patient", "seed", "draw", "return", *per_episode]
     rows = [
-        [k, result.seed, float(result.returns[k]), *(v[k].item() for v in per_episode.values())]
+        [k, result.patients[k], result.seed, int(result.draw[k]), float(result.returns[k]),
+         *(v[k].item() for v in per_episode.values())]
         for k in range(result.episodes)
     ]
     return write_csv(path, header, rows)
+
+
+U_H_PER_MU_MIN = 60.0 / 1000.0
+"""1 mU/min is 0.06 U/h."""
+
+#: Counts that ``patients.csv`` sums over a patient's episodes; every other metric is averaged.
+_COUNTS = ("hypo70_events", "hypo54_events", "guarded_minutes")
+#: Key figures of each patient's model in ``patients.csv``, in PARAMETER_NAMES units.
+_KEY_PARAMETERS = ("S_IT", "S_ID", "S_IE", "EGP0", "F01", "V_G")
+
+
+def patient_rows(result: EvaluationResult) -> list[dict[str, object]]:
+    """One row per patient (in order of appearance): its key figures (weight [kg], b* [U/h],
+    carb ratio [g/U], the insulin sensitivities and glucose parameters), its episodes, the
+    mean of every per-episode metric over them, and the event counts summed."""
+    per_episode = result.episode_metrics()
+    names = list(dict.fromkeys(result.patients))
+    patients = result.scenario.patients
+    rows = []
+    for name in names:
+        mine = np.array([p == name for p in result.patients])
+        first = int(np.argmax(mine))
+        if patients is not None:
+            member = patients.member(name)
+            figures = {"weight_kg": member.weight_kg, "b_star_U_h": member.b_star_mU_min * U_H_PER_MU_MIN,
+                       "carb_ratio_g_per_U": member.carb_ratio_g_per_U,
+                       **{k: member.params[k] for k in _KEY_PARAMETERS}}
+        else:
+            patient = result.scenario.patient
+            params = PatientParameters.from_weights(patient.weight_kg, patient.params)
+            figures = {"weight_kg": patient.weight_kg, "b_star_U_h": float(result.b_star[first]) * U_H_PER_MU_MIN,
+                       "carb_ratio_g_per_U": result.scenario.bolus.carb_ratio_g_per_U,
+                       **{k: float(getattr(params, k)[0]) for k in _KEY_PARAMETERS}}
+        row: dict[str, object] = {"patient": name, **figures, "episodes": int(mine.sum())}
+        for metric, values in per_episode.items():
+            row[metric] = int(values[mine].sum()) if metric in _COUNTS else float(values[mine].mean())
+        rows.append(row)
+    return rows
+
+
+def write_patients_csv(path: Path, result: EvaluationResult) -> Path:
+    """``patients.csv``: :func:`patient_rows`."""
+    rows = patient_rows(result)
+    return write_csv(path, list(rows[0]), [list(r.values()) for r in rows])
+
+
+POPULATION_METRICS = ("tir", "tbr70", "tbr54", "mean_bg")
+"""Metrics whose mean and SD over patients (of each patient's mean) ``summary.csv`` reports."""
+
+
+def population_summary(result: EvaluationResult) -> dict[str, object]:
+    """``patients`` (how many) and ``<metric>_patient_mean`` / ``_patient_sd`` (ddof 1; NaN
+    for one patient) of :data:`POPULATION_METRICS` over the patients' means."""
+    rows = patient_rows(result)
+    row: dict[str, object] = {"patients": len(rows)}
+    for metric in POPULATION_METRICS:
+        values = np.array([r[metric] for r in rows], dtype=np.float64)
+        row[f"{metric}_patient_mean"] = float(values.mean())
+        row[f"{metric}_patient_sd"] = float(values.std(ddof=1)) if values.size > 1 else float("nan")
+    return row
 
 
 def write_summary_csv(path: Path, summary: dict[str, object]) -> Path:
@@ -178,11 +266,13 @@ def write_evaluation_figures(run: RunDir, result: EvaluationResult, algo: str) -
     )
 
 
-def write_evaluation(run: RunDir, result: EvaluationResult, algo: str) -> dict[str, object]:
+def write_evaluation(run: RunDir, result: EvaluationResult, algo: str,
+                     bg_episodes: int | None = None) -> dict[str, object]:
     """Write every evaluation artifact but the record into ``run``; returns the summary row."""
-    summary = result.summary(algo)
-    write_bg_csv(run / RunDir.BG, result)
+    summary = {**result.summary(algo), **population_summary(result)}
+    write_bg_csv(run / RunDir.BG, result, bg_episodes)
     write_episodes_csv(run / RunDir.EPISODES, result)
+    write_patients_csv(run / RunDir.PATIENTS, result)
     write_summary_csv(run / RunDir.SUMMARY, summary)
     write_evaluation_figures(run, result, algo)
     return summary
@@ -190,8 +280,10 @@ def write_evaluation(run: RunDir, result: EvaluationResult, algo: str) -> dict[s
 
 def evaluation_record(algo: str, algo_config: dict[str, Any], scenario: Scenario, *, episodes: int, seed: int,
                       run: Path | None = None, train_seed: int | None = None,
-                      plugin_versions: dict[str, str] | None = None) -> EvaluationRecord:
-    """The record an evaluation with these settings writes."""
+                      plugin_versions: dict[str, str] | None = None, patients: str = "test",
+                      bg_episodes: int | None = None) -> EvaluationRecord:
+    """The record an evaluation with these settings writes (``patients``: the split of a
+    cohort scenario, not recorded for a single patient)."""
     return EvaluationRecord(
         algo=algo,
         algo_config=algo_config,
@@ -202,6 +294,8 @@ def evaluation_record(algo: str, algo_config: dict[str, Any], scenario: Scenario
         skip_prob=scenario.bolus.skip_prob,
         scenario=scenario.model_dump(mode="json"),
         versions=package_versions(plugin_versions),
+        patients=None if scenario.patients is None else patients,
+        bg_episodes=bg_episodes,
     )
 
 
@@ -220,14 +314,21 @@ def evaluate_run(
     train_seed: int | None = None,
     rewards: RewardRegistry | None = None,
     guards: GuardRegistry | None = None,
+    patients: str = "test",
+    bg_episodes: int | None = None,
 ) -> dict[str, object]:
-    """Evaluate ``policy`` and write ``config.json``, the CSVs and the figures into ``out``."""
+    """Evaluate ``policy`` and write ``config.json``, the CSVs and the figures into ``out``
+    (``patients``, ``bg_episodes``: see :func:`evaluate_policy` and :func:`write_bg_csv`)."""
+    if bg_episodes is not None and bg_episodes < 1:
+        raise InputError("--bg-episodes: must be at least 1")
     target = RunDir(out).prepare(overwrite=overwrite)
     record = evaluation_record(algo, algo_config, scenario, episodes=episodes, seed=seed, run=run,
-                               train_seed=train_seed, plugin_versions=plugin_versions)
+                               train_seed=train_seed, plugin_versions=plugin_versions, patients=patients,
+                               bg_episodes=bg_episodes)
     with target.lock():
         (target / RunDir.CONFIG).unlink(missing_ok=True)  # no record while the files are replaced
-        result = evaluate_policy(policy, scenario, episodes=episodes, seed=seed, rewards=rewards, guards=guards)
-        summary = write_evaluation(target, result, algo)
+        result = evaluate_policy(policy, scenario, episodes=episodes, seed=seed, rewards=rewards, guards=guards,
+                                 patients=patients)
+        summary = write_evaluation(target, result, algo, bg_episodes)
         target.write_record(record)  # last: a record means every file is there
     return summary

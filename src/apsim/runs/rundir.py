@@ -97,7 +97,8 @@ class TrainingRecord(_Record):
 class EvaluationRecord(_Record):
     """``config.json`` of an evaluation."""
 
-    _IDENTITY = ("algo", "algo_config", "train_seed", "episodes", "seed", "skip_prob", "scenario")
+    _IDENTITY = ("algo", "algo_config", "train_seed", "episodes", "seed", "skip_prob", "scenario", "patients",
+                 "bg_episodes")
 
     record_version: Literal[3] = RECORD_VERSION
     command: Literal["evaluate"] = "evaluate"
@@ -111,6 +112,10 @@ class EvaluationRecord(_Record):
     skip_prob: Annotated[float, Field(ge=0, le=1)]
     scenario: dict[str, Any]
     versions: dict[str, str]
+    patients: Literal["train", "test", "all"] | None = None
+    """A cohort scenario's evaluated split (``episodes`` is then per patient); None for one patient."""
+    bg_episodes: Annotated[int, Field(ge=1)] | None = None
+    """Episodes of each patient kept in ``bg.csv`` (None: all)."""
 
 
 Record = TrainingRecord | EvaluationRecord
@@ -171,6 +176,7 @@ class RunDir:
     EVAL_CURVE = "eval_curve.csv"
     BG = "bg.csv"
     EPISODES = "episodes.csv"
+    PATIENTS = "patients.csv"
     SUMMARY = "summary.csv"
     TEST_EPISODE_FIGURE = "test_episode.png"
     MEAN_BG_FIGURE = "mean_bg.png"

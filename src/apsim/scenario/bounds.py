@@ -9,10 +9,13 @@ checks (finite, positive where zero is meaningless), and the JSON schema shows t
 
 Model parameters (``patient.params.*``, names and units of :data:`apsim.sim.PARAMETER_NAMES`)
 must admit at least median·exp(±4σ) of the log-normal priors from which a patient cohort is
-sampled. Each range is median·exp(±max(6σ, ln 2)) rounded outward to one significant digit,
-which also holds the Hovorka (2004) mean patient (SPEC §1); wider ranges would mostly admit
-corner patients (very sensitive, small insulin volume, slow clearance) on whom the fixed
-one-minute integrator of :mod:`apsim.sim` goes unstable. Conversions from the priors'
+sampled (:data:`apsim.cohort.priors.PRIORS`, converted by :func:`apsim.cohort.priors.to_simulator`;
+``tests/test_cohort.py`` checks both tails of every prior against this table, and every patient
+of ``scenarios/cohort30.yaml`` against the scenario models). Each range is
+median·exp(±max(6σ, ln 2)) rounded outward to one significant digit, which also holds the
+Hovorka (2004) mean patient (SPEC §1); wider ranges would mostly admit corner patients
+(very sensitive, small insulin volume, slow clearance) on whom the fixed one-minute
+integrator of :mod:`apsim.sim` goes unstable. Conversions from the priors'
 parameterisation to the simulator's:
 
 - EGP0, F01 are priors in µmol/kg/min; the simulator takes mmol/min for the whole patient.

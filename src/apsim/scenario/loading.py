@@ -82,7 +82,24 @@ def load_scenario(source: str | Path | None = None) -> Scenario:
             f"scenario {str(source)!r} is neither a file nor a built-in scenario "
             f"(built-in: {', '.join(builtin_names())})"
         )
-    return validate_model(Scenario, read_mapping(path), str(path))
+    return validate_model(Scenario, with_cohort(read_mapping(path), path), str(path))
+
+
+def with_cohort(data: dict[str, Any], path: Path) -> dict[str, Any]:
+    """The scenario mapping with its cohort read: ``patients.cohort`` (relative to the
+    scenario file at ``path``) is loaded and checked, and its patients and variant are
+    written into ``patients.members`` and ``patients.variant`` (SPEC §1, "Patients")."""
+    patients = data.get("patients")
+    if not isinstance(patients, dict) or not isinstance(patients.get("cohort"), str) or "members" in patients:
+        return data
+    from apsim.cohort import load_cohort
+    from apsim.scenario.patients import members_from_cohort
+
+    cohort_path = Path(path).parent / patients["cohort"]
+    if not _exists(cohort_path):
+        raise InputError(f"• patients.cohort: {patients['cohort']!r} not found next to {path}")
+    cohort = load_cohort(cohort_path)
+    return {**data, "patients": {**patients, "variant": cohort.variant, "members": members_from_cohort(cohort)}}
 
 
 def default_scenario() -> Scenario:

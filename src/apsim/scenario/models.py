@@ -24,6 +24,7 @@ from pydantic import field_validator, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from apsim.scenario.bounds import BOUNDS, Bound
+from apsim.scenario.patients import Patients
 from apsim.sim.model import DEFAULT_VARIANT, REFERENCE_MGDL, optimal_basal
 from apsim.sim.params import PARAMETER_NAMES, PatientParameters
 
@@ -403,6 +404,8 @@ class Scenario(_Strict):
     control: Control = Field(default_factory=Control)
     reward: Reward = Field(default_factory=Reward)
     guard: Annotated[Guard | None, BeforeValidator(_guard_shorthand)] = None
+    patients: Patients | None = Field(
+        None, description="A cohort file and its train/test split (apsim.scenario.patients); excludes patient.")
 
     @model_validator(mode="after")
     def _whole_steps(self) -> Scenario:
@@ -415,6 +418,8 @@ class Scenario(_Strict):
         """Cross-field checks, all reported at once: the patient has a steady state under b*
         of the scenario's model variant, every scheduled meal falls inside the episode, the
         largest meal bolus is one a pump gives, and the pump can give b*."""
+        if self.patients is not None:
+            return self._runnable_cohort()
         no_steady_state = self.patient.steady_state_problem(self.model.variant)
         errors = [] if no_steady_state is None else [(("patient", "params"), no_steady_state, self.patient.params)]
         errors += [
@@ -444,6 +449,27 @@ class Scenario(_Strict):
                 f"so the pump could not even hold glucose at {REFERENCE_MGDL:g} mg/dL",
                 max_basal,
             ))
+        if errors:
+            raise _problems("Scenario", errors)
+        return self
+
+    def _runnable_cohort(self) -> Scenario:
+        """The cross-field checks of a scenario with a cohort: ``patient`` is not also given,
+        the cohort was calibrated for the scenario's model variant, every meal falls inside
+        the episode, and the pump can give every patient's b*."""
+        errors = []
+        if self.patient != Patient():  # a record's dump holds the default patient beside a cohort
+            errors.append((("patients",), "patient and patients are mutually exclusive: give one", None))
+        if self.patients.variant not in (None, self.model.variant):
+            errors.append((("patients", "cohort"), f"the cohort was calibrated for model variant "
+                           f"{self.patients.variant}, the scenario runs {self.model.variant}", self.patients.cohort))
+        errors += [(("meals", "daily", i, "time"), f"the {meal.time} meal is scheduled after the end of the "
+                    f"{self.duration_min}-min episode, so it would never be eaten", meal.time)
+                   for i, meal in enumerate(self.meals.daily) if meal.minute_of_day >= self.duration_min]
+        highest = max(m.b_star_mU_min for m in self.patients.members)
+        if self.pump.max_basal_mU_min < highest:
+            errors.append((("pump", "max_basal_mU_min"), f"{self.pump.max_basal_mU_min:g} mU/min is below the "
+                           f"highest b* of the cohort, {highest:.3g} mU/min", self.pump.max_basal_mU_min))
         if errors:
             raise _problems("Scenario", errors)
         return self

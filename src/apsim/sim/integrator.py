@@ -16,6 +16,8 @@ F01c + F_R of dQ1/dt.
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numba
 import numpy as np
 
@@ -170,6 +172,26 @@ class Simulator:
             self._state[:] = self._initial
         else:
             self._state[index] = self._initial[index]
+
+    def assign(self, index: np.ndarray, source: Simulator, rows: np.ndarray) -> None:
+        """Make patients ``index`` copies of ``source``'s patients ``rows`` (same variant and
+        reference): their parameters, b*, steady state and transitions. Their state is left
+        as it is; :meth:`reset` them to start at the new steady state.
+
+        This is how a batch of n episode slots runs different patients of a cohort: the
+        cohort's simulator is built once, and each slot takes a patient's rows when its
+        episode starts.
+        """
+        if source.variant != self.variant or source.target_mgdl != self.target_mgdl:
+            raise ValueError("assign() needs a source simulator of the same variant and glucose reference")
+        index, rows = np.asarray(index, dtype=np.int64), np.asarray(rows, dtype=np.int64)
+        for f in fields(self.params):
+            getattr(self.params, f.name)[index] = getattr(source.params, f.name)[rows]
+        self.b_star[index] = source.b_star[rows]
+        self._initial[index] = source._initial[rows]
+        self._param_matrix[index] = source._param_matrix[rows]
+        self._gut[index] = source._gut[rows]
+        self._ins[index] = source._ins[rows]
 
     def glucose_mgdl(self) -> np.ndarray:
         """Current plasma glucose G = Q1/V_G of every patient [mg/dL], shape (n,)."""

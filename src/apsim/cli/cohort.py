@@ -1,0 +1,73 @@
+"""``apsim cohort sample|show``: virtual patient cohorts (docs/cohort.md)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from apsim.artifacts.io import write_text
+from apsim.cli.errors import reported_errors
+from apsim.cohort import PRIORS_SOURCE, Cohort, cohort_text, load_cohort, sample_cohort
+from apsim.errors import InputError
+from apsim.scenario import default_scenario
+
+
+def daily_carbs_g() -> float:
+    """Nominal carbohydrates of the default scenario's daily meals [g/day] (210 g)."""
+    return float(sum(meal.carbs_g for meal in default_scenario().meals.daily))
+
+
+def _spread(values: np.ndarray) -> str:
+    return f"median {np.median(values):.3g} (range {values.min():.3g}-{values.max():.3g})"
+
+
+def population_line(cohort: Cohort) -> str:
+    """The cohort's b*, total daily insulin and carb ratio as medians and ranges, one line.
+
+    Total daily insulin [U/day] = 24·b* [U/h] + (the default scenario's daily carbohydrates,
+    210 g) / carb ratio [g/U].
+    """
+    tdi = cohort.total_daily_insulin_U_day(daily_carbs_g())
+    redraws = "" if cohort.redraws is None else f"; redraws {cohort.redraws.get('total', 0)}"
+    return (
+        f"{cohort.n} patients ({cohort.variant}): b* {_spread(cohort.b_star_U_h)} U/h, "
+        f"TDI {_spread(tdi)} U/day, carb ratio {_spread(cohort.carb_ratio_g_per_U)} g/U{redraws}"
+    )
+
+
+def add_commands(app: typer.Typer, ctx) -> None:
+    group = typer.Typer(help="Sample and check virtual patient cohorts.", no_args_is_help=True)
+    app.add_typer(group, name="cohort")
+
+    @group.command("sample")
+    def sample(
+        size: int = typer.Option(..., "--size", help="Number of patients."),
+        seed: int = typer.Option(..., "--seed", help="Seed of the sampling (a non-negative integer)."),
+        out: Path = typer.Option(..., "--out", help="The cohort file to write (YAML)."),
+        variant: str = typer.Option(None, "--variant", help="Model variant to calibrate for (default: the default scenario's)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing file."),
+    ) -> None:
+        """Sample SIZE virtual adults from the priors, calibrate each, and write the cohort file."""
+        with reported_errors():
+            if out.exists() and not overwrite:
+                raise InputError(f"--out: {out} exists; pass --overwrite to replace it")
+            cohort = sample_cohort(size, seed, variant or default_scenario().model.variant)
+            write_text(out, cohort_text(cohort, PRIORS_SOURCE))
+            print(f"wrote {out}", file=sys.stderr)
+            print(population_line(cohort))
+
+    @group.command("show")
+    def show(file: Path = typer.Argument(..., help="A cohort file.")) -> None:
+        """Check a cohort file (b* and carb ratios recomputed) and print one line per patient."""
+        with reported_errors():
+            cohort = load_cohort(file)
+            tdi = cohort.total_daily_insulin_U_day(daily_carbs_g())
+            for i, name in enumerate(cohort.names):
+                print(
+                    f"{name}: {cohort.weights_kg[i]:.1f} kg, b* {cohort.b_star_U_h[i]:.3f} U/h, "
+                    f"carb ratio {cohort.carb_ratio_g_per_U[i]:.2f} g/U, TDI {tdi[i]:.1f} U/day"
+                )
+            print(population_line(cohort))

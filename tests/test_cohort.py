@@ -1,0 +1,362 @@
+"""Tests of apsim.cohort: sampling from the priors, rejection, calibration, the cohort file and
+``apsim cohort sample|show`` (docs/cohort.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy.optimize import minimize_scalar
+
+from apsim.cohort import PRIORS, calibrate, cohort_text, load_cohort, parse_cohort, sample_cohort, to_simulator
+from apsim.cohort import calibration, sampling
+from apsim.cohort.files import MATCH_RTOL
+from apsim.cohort.priors import PRIORS_SOURCE, Prior
+from apsim.errors import ApsimError, InputError
+from apsim.scenario import Scenario, default_scenario
+from apsim.scenario.bounds import BOUNDS
+from apsim.sim import PARAMETER_NAMES, PatientParameters, Simulator, steady_state
+from helpers import run_apsim
+from test_sim import reference_bg
+
+SHIPPED = Path(__file__).resolve().parent.parent / "scenarios" / "cohort30.yaml"
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A cohort of 4 patients (seed 7) and its file text."""
+    cohort = sample_cohort(4, 7)
+    return cohort, cohort_text(cohort, PRIORS_SOURCE)
+
+
+def write(folder: Path, text: str) -> Path:
+    path = folder / "cohort.yaml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def problems(text: str, folder: Path) -> list[str]:
+    with pytest.raises(InputError) as info:
+        load_cohort(write(folder, text))
+    return info.value.problems
+
+
+# --- priors and their conversion ------------------------------------------------------------
+
+
+def test_priors_are_the_issue_table():
+    table = {p.name: (p.median, p.sigma) for p in PRIORS}
+    assert table == {
+        "EGP0": (17.0, 0.2), "F01": (11.0, 0.1), "k12": (0.05, 0.4), "ka1": (0.0035, 0.4), "ka2": (0.055, 0.4),
+        "ka3": (0.025, 0.4), "V_I": (0.12, 0.05), "S_IT": (18.0e-4, 0.4), "S_ID": (5.0e-4, 0.4),
+        "S_IE": (190e-4, 0.4), "1/tmax_I": (0.018, 0.2), "ke": (0.14, 0.2), "1/tmax_G": (0.025, 0.2),
+        "V_G": (0.16, 0.05),
+    }
+
+
+def test_medians_convert_to_the_simulators_names_and_units():
+    medians = {p.name: np.array([p.median]) for p in PRIORS}
+    values = {k: float(v[0]) for k, v in to_simulator(medians, np.array([70.0])).items()}
+    assert list(values) == list(PARAMETER_NAMES)
+    assert values == pytest.approx({
+        "A_G": 0.8, "k12": 0.05, "k_a1": 0.0035, "k_a2": 0.055, "k_a3": 0.025, "k_e": 0.14,
+        "tau_D": 40.0, "tau_S": 1 / 0.018, "S_IT": 18e-4, "S_ID": 5e-4, "S_IE": 190e-4,
+        "EGP0": 17.0 * 70 / 1000, "F01": 11.0 * 70 / 1000, "V_G": 0.16 * 70, "V_I": 0.12 * 70,
+    }, rel=1e-12)
+
+
+@pytest.mark.parametrize("weight", [45.0, 95.0])
+def test_the_scenario_bounds_admit_every_priors_4_sigma_tails(weight):
+    """One table of physiological bounds: scenario validation admits each prior at ±4σ."""
+    for k in (-4.0, 4.0):
+        drawn = {p.name: np.array([p.median * math.exp(k * p.sigma)]) for p in PRIORS}
+        for name, value in to_simulator(drawn, np.array([weight])).items():
+            assert BOUNDS[f"patient.params.{name}"].problem(float(value[0]), weight) is None, (name, k)
+
+
+def test_every_shipped_patient_passes_scenario_validation():
+    cohort = load_cohort(SHIPPED)
+    data = default_scenario().model_dump()
+    for i in range(cohort.n):
+        params = {name: float(getattr(cohort.params, name)[i]) for name in PARAMETER_NAMES}
+        data["patient"] = {"weight_kg": float(cohort.weights_kg[i]), "params": params}
+        s = Scenario.model_validate(data)
+        assert s.optimal_basal_mU_min == pytest.approx(cohort.b_star_mU_min[i], rel=1e-12)
+
+
+# --- sampling --------------------------------------------------------------------------------
+
+
+def test_same_seed_same_bytes_other_seed_other_patients(small):
+    cohort, text = small
+    assert cohort_text(sample_cohort(4, 7), PRIORS_SOURCE) == text
+    other = sample_cohort(4, 8)
+    assert not np.any(np.isin(other.params.S_IT, cohort.params.S_IT))
+    assert not np.any(np.isin(other.weights_kg, cohort.weights_kg))
+    # A patient depends on its candidate index only: a smaller cohort is a prefix.
+    prefix = sample_cohort(2, 7)
+    assert np.array_equal(prefix.params.as_matrix(), cohort.params.as_matrix()[:2])
+
+
+def test_names_are_zero_padded():
+    assert sampling.patient_names(3) == ("p00", "p01", "p02")
+    assert sampling.patient_names(101)[::50] == ("p000", "p050", "p100")
+
+
+def test_the_command_reproduces_the_shipped_cohort(tmp_path):
+    out = tmp_path / "cohort30.yaml"
+    code, stdout, stderr = run_apsim("cohort", "sample", "--size", 30, "--seed", 0, "--out", out)
+    assert code == 0, stderr
+    assert out.read_bytes() == SHIPPED.read_bytes()
+    assert stdout.startswith("30 patients (hovorka2004): b* median")
+    code, _, stderr = run_apsim("cohort", "sample", "--size", 30, "--seed", 0, "--out", out)
+    assert code == 2 and stderr.strip().splitlines() == [f"error: --out: {out} exists; pass --overwrite to replace it"]
+
+
+def test_the_file_records_the_sampling_and_no_versions():
+    data = yaml.safe_load(SHIPPED.read_text(encoding="utf-8"))
+    assert (data["variant"], data["seed"], data["size"], data["priors"]) == ("hovorka2004", 0, 30, PRIORS_SOURCE)
+    redraws = data["redraws"]
+    assert redraws["total"] == data["candidates"] - 30 == sum(redraws[r] for r in sampling.REDRAW_REASONS)
+    assert "version" not in SHIPPED.read_text(encoding="utf-8").lower()
+    for patient in data["patients"]:
+        for value in [patient["weight_kg"], patient["b_star_U_h"], *patient["params"].values()]:
+            assert isinstance(value, float) and float(f"{value:.6g}") == value
+
+
+def _replay(seed: int, candidates: int, variant: str = "hovorka2004") -> list[str | None]:
+    """The rejection reason of each of the first ``candidates`` candidates, drawn again."""
+    _, params = sampling.draw_candidates(seed, range(candidates))
+    return sampling.rejection_reasons(params, variant)[0]
+
+
+def test_rejection_redraws_and_records_every_reason(monkeypatch):
+    """Narrowed windows and a low EGP0 prior force all three reasons; the kept patients are
+    exactly the candidates that pass, in order, and each satisfies every rule."""
+    monkeypatch.setattr(sampling, "B_STAR_RANGE_U_H", (0.5, 1.0))
+    monkeypatch.setattr(sampling, "CARB_RATIO_RANGE_G_PER_U", (5.0, 15.0))
+    priors = tuple(Prior(p.name, 11.5, p.sigma, p.unit) if p.name == "EGP0" else p for p in PRIORS)
+    monkeypatch.setattr(sampling, "PRIORS", priors)
+    cohort = sample_cohort(6, 3)
+    redraws = cohort.redraws
+    assert all(redraws[reason] > 0 for reason in sampling.REDRAW_REASONS), redraws
+    assert redraws["total"] == sum(redraws[r] for r in sampling.REDRAW_REASONS) == cohort.candidates - 6
+    reasons = _replay(3, cohort.candidates)
+    assert reasons.count(None) == 6 and reasons[-1] is None
+    assert {r: reasons.count(r) for r in sampling.REDRAW_REASONS} == {r: redraws[r] for r in sampling.REDRAW_REASONS}
+    _, drawn = sampling.draw_candidates(3, range(cohort.candidates))
+    kept = [i for i, reason in enumerate(reasons) if reason is None]
+    assert np.array_equal(drawn.take(np.array(kept)).as_matrix(), cohort.params.as_matrix())
+    assert np.all(cohort.params.EGP0 > cohort.params.F01)  # a steady state at 6 mmol/L
+    assert np.all((cohort.b_star_U_h >= 0.5) & (cohort.b_star_U_h <= 1.0))
+    assert np.all((cohort.carb_ratio_g_per_U >= 5.0) & (cohort.carb_ratio_g_per_U <= 15.0))
+
+
+def test_a_prior_that_always_fails_gives_up_with_the_counts(monkeypatch):
+    priors = tuple(Prior(p.name, 5.0, 0.01, p.unit) if p.name == "EGP0" else p for p in PRIORS)
+    monkeypatch.setattr(sampling, "PRIORS", priors)
+    with pytest.raises(ApsimError) as info:
+        sample_cohort(2, 0)
+    assert info.value.problems == [
+        "only 0 of 2 patients passed the rules in 200 candidates (redraws: no_steady_state 200, "
+        "b_star_out_of_range 0, carb_ratio_out_of_range 0)"
+    ]
+
+
+@pytest.mark.parametrize("args, line", [
+    (("--size", 0), "error: --size: 0 patients; a cohort holds 1 to 1000"),
+    (("--seed", -1), "error: --seed: -1; a seed is a non-negative integer"),
+    (("--variant", "uva"), "error: --variant: unknown model variant 'uva'; known: hovorka2004, cambridge"),
+])
+def test_bad_sampling_options_exit_2(tmp_path, args, line):
+    options = {"--size": 2, "--seed": 0, **dict([args])}
+    argv = [x for kv in options.items() for x in kv]
+    code, _, stderr = run_apsim("cohort", "sample", *argv, "--out", tmp_path / "c.yaml")
+    assert code == 2 and stderr.strip().splitlines() == [line]
+    assert not (tmp_path / "c.yaml").exists()
+
+
+def test_the_variant_is_recorded_and_calibrated_for(tmp_path):
+    out = tmp_path / "c.yaml"
+    code, _, stderr = run_apsim("cohort", "sample", "--size", 2, "--seed", 0, "--variant", "cambridge", "--out", out)
+    assert code == 0, stderr
+    cohort = load_cohort(out)
+    assert cohort.variant == "cambridge"
+    b_cambridge, _ = calibrate(cohort.params, "cambridge")
+    b_hovorka, _ = calibrate(cohort.params, "hovorka2004")
+    assert cohort.b_star_mU_min == pytest.approx(b_cambridge, rel=1e-12)
+    assert np.all(np.abs(b_hovorka / b_cambridge - 1) > 1e-3)
+
+
+# --- calibration -----------------------------------------------------------------------------
+
+
+def _cost(params: PatientParameters, bolus_U: float) -> float:
+    """J(B) of docs/cohort.md for one patient, written out: 50 g and the bolus at minute 0."""
+    sim = Simulator(params)
+    carbs = np.zeros((1, 360))
+    carbs[0, 0] = 50.0
+    insulin = np.full((1, 360), sim.b_star[0])
+    insulin[0, 0] += 1000.0 * bolus_U
+    return float(np.sum((sim.advance(carbs, insulin) - 108.0) ** 2))
+
+
+def test_calibration_of_the_mean_patient_matches_an_independent_minimiser():
+    p = PatientParameters.from_weights(70.0)
+    b_star, ratio = calibrate(p)
+    assert b_star[0] == pytest.approx(6.43, abs=0.005)  # SPEC §1
+    best = minimize_scalar(lambda b: _cost(p, b), bounds=calibration.BOLUS_BRACKET_U, method="bounded",
+                           options={"xatol": 1e-9})
+    assert ratio[0] == pytest.approx(50.0 / best.x, rel=1e-6)
+    assert 15.0 < ratio[0] < 30.0  # 21.3 g/U, near the study's 30 g/U
+
+
+def test_double_insulin_sensitivity_halves_b_star_and_doubles_the_carb_ratio():
+    """All three sensitivities doubled: insulin acts only through S·I, so half the insulin
+    gives the same action, and b* halves and the carb ratio doubles up to the search's
+    tolerance (found: b* exactly halved, carb ratio doubled to 1e-8 relative)."""
+    p = PatientParameters.from_weights(np.array([50.0, 70.0, 100.0]))
+    sensitive = dataclasses.replace(p, S_IT=2 * p.S_IT, S_ID=2 * p.S_ID, S_IE=2 * p.S_IE)
+    (b1, r1), (b2, r2) = calibrate(p), calibrate(sensitive)
+    np.testing.assert_allclose(b2 / b1, 0.5, rtol=1e-12)
+    np.testing.assert_allclose(r2 / r1, 2.0, rtol=1e-6)
+
+
+def test_calibration_on_a_batch_matches_each_patient_alone(small):
+    cohort, _ = small
+    b_star, ratio = calibrate(cohort.params)
+    alone = [calibrate(cohort.params.take(slice(i, i + 1))) for i in range(cohort.n)]
+    np.testing.assert_allclose(b_star, [b[0] for b, _ in alone], rtol=1e-12)
+    np.testing.assert_allclose(ratio, [r[0] for _, r in alone], rtol=1e-7)
+
+
+# --- the cohort file -------------------------------------------------------------------------
+
+
+def test_the_shipped_file_loads_and_shows(tmp_path):
+    code, stdout, stderr = run_apsim("cohort", "show", SHIPPED)
+    assert code == 0, stderr
+    lines = stdout.splitlines()
+    assert len(lines) == 31 and lines[0].startswith("p00: ") and lines[-1].startswith("30 patients (hovorka2004)")
+
+
+def test_rounded_values_pass_the_check(small):
+    """Stored values are rounded to 6 digits, yet within MATCH_RTOL of the recomputed ones."""
+    cohort, text = small
+    data = yaml.safe_load(text)
+    loaded = parse_cohort(data)
+    stored = np.array([p["carb_ratio_g_per_U"] for p in data["patients"]])
+    assert np.max(np.abs(stored / loaded.carb_ratio_g_per_U - 1)) <= 5e-6 < MATCH_RTOL
+    np.testing.assert_array_equal(loaded.params.as_matrix(), cohort.params.as_matrix())
+
+
+def test_a_tampered_b_star_is_refused_with_one_line(tmp_path, small):
+    cohort, text = small
+    stored = f"b_star_U_h: {yaml.safe_load(text)['patients'][2]['b_star_U_h']!r}"
+    tampered = text.replace(stored, "b_star_U_h: 0.999", 1)
+    assert tampered != text
+    (line,) = problems(tampered, tmp_path)
+    assert line.startswith(f"{tmp_path / 'cohort.yaml'}: patient p02: b_star_U_h: 0.999 U/h does not match")
+    code, stdout, stderr = run_apsim("cohort", "show", tmp_path / "cohort.yaml")
+    assert code == 2 and stdout == "" and stderr.strip().splitlines() == [f"error: {line}"]
+
+
+@pytest.mark.parametrize("name, factor, fields", [
+    ("S_IT", 1.001, ["b_star_U_h", "carb_ratio_g_per_U"]),  # the steady state and the meal
+    ("tau_D", 1.01, ["carb_ratio_g_per_U"]),  # the gut only: b* is unchanged
+])
+def test_a_tampered_parameter_is_refused(tmp_path, small, name, factor, fields):
+    _, text = small
+    value = yaml.safe_load(text)["patients"][1]["params"][name]
+    tampered = text.replace(f"{name}: {value!r}", f"{name}: {value * factor!r}", 1)
+    lines = problems(tampered, tmp_path)
+    assert [line.split(": ")[1:3] for line in lines] == [["patient p01", field] for field in fields]
+
+
+def test_an_edit_below_the_tolerance_passes(tmp_path, small):
+    _, text = small
+    ratio = yaml.safe_load(text)["patients"][0]["carb_ratio_g_per_U"]
+    edited = text.replace(f"carb_ratio_g_per_U: {ratio!r}", f"carb_ratio_g_per_U: {ratio * (1 + 2e-6)!r}", 1)
+    assert edited != text
+    assert load_cohort(write(tmp_path, edited)).n == 4
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda d: d.pop("variant"), ["missing key 'variant'"]),
+    (lambda d: d.update(extra=1), ["unknown key 'extra'; a cohort file has format, variant, size, patients, "
+                                   "seed, priors, candidates, redraws, units"]),
+    (lambda d: d["patients"][1].update(name="p00"), ["patient p00: duplicate name (also patients[0])"]),
+    (lambda d: d["patients"][0]["params"].update(S_IT=-1.0),
+     ["patient p00: params.S_IT: -1.0 is not a positive number"]),
+    (lambda d: d["patients"][0]["params"].update(k_b1=0.1), ["patient p00: params: unknown parameter 'k_b1'; known: "
+                                                            + ", ".join(PARAMETER_NAMES)]),
+    (lambda d: d["patients"][3]["params"].pop("V_G"), ["patient p03: params: missing V_G"]),
+    (lambda d: d["patients"][2].update(weight_kg=0), ["patient p02: weight_kg: 0 is not a positive number"]),
+    (lambda d: d["patients"][2].pop("carb_ratio_g_per_U"), ["patient p02: missing key 'carb_ratio_g_per_U'"]),
+    (lambda d: d["patients"][2].update(name="p 2"), ["patients[2]: name 'p 2' is not a letter followed by up to "
+                                                     "31 letters, digits or _"]),
+    (lambda d: d.update(size=5), ["size: 5 but the file lists 4 patients"]),
+    (lambda d: d.update(variant="uva"), ["variant: 'uva' is not a model variant (hovorka2004, cambridge)"]),
+    (lambda d: d["units"].update(V_G="mL"), ["units.V_G: 'mL'; apsim cohorts store V_G in L"]),
+    (lambda d: d["patients"][1]["params"].update(EGP0=0.5, F01=0.9),
+     ["patient p01: its parameters have no steady state at 108 mg/dL under hovorka2004 (EGP0 does not exceed the "
+      "insulin-independent losses)"]),
+    (lambda d: (d["patients"][0].update(weight_kg="heavy"), d["patients"][1]["params"].update(A_G=True)),
+     ["patient p00: weight_kg: 'heavy' is not a positive number",
+      "patient p01: params.A_G: True is not a positive number"]),
+])
+def test_a_malformed_file_is_refused_one_line_per_problem(tmp_path, small, edit, expected):
+    _, text = small
+    data = yaml.safe_load(text)
+    edit(data)
+    path = tmp_path / "cohort.yaml"
+    assert problems(yaml.safe_dump(data, sort_keys=False), tmp_path) == [f"{path}: {line}" for line in expected]
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("[1, 2]\n", "not a cohort file"),
+    ("patients: [\n", "not readable as YAML"),
+    ("format: 1\nvariant: hovorka2004\nsize: 1\npatients: []\n", "patients: not a non-empty list of patients"),
+])
+def test_text_that_is_no_cohort_exits_2(tmp_path, text, reason):
+    path = write(tmp_path, text)
+    code, _, stderr = run_apsim("cohort", "show", path)
+    (line,) = stderr.strip().splitlines()
+    assert code == 2 and line.startswith(f"error: {path}: ") and reason in line
+
+
+def test_select_keeps_the_order_asked_and_refuses_unknown_names(small):
+    cohort, _ = small
+    picked = cohort.select(["p02", "p00"])
+    assert picked.names == ("p02", "p00") and picked.b_star_mU_min[1] == cohort.b_star_mU_min[0]
+    with pytest.raises(InputError, match="unknown patient"):
+        cohort.select(["p09"])
+
+
+# --- the production simulator on a sampled patient ------------------------------------------
+
+
+def test_a_sampled_patient_matches_the_solve_ivp_reference_over_36h():
+    """The most insulin-sensitive patient of cohort30, the default meals with boluses at its own
+    carb ratio on top of b*, 36 h: within 0.1 mg/dL of the reference (SPEC §1)."""
+    cohort = load_cohort(SHIPPED)
+    i = int(np.argmax(cohort.params.S_IT))
+    p = cohort.params.take(slice(i, i + 1))
+    sim = Simulator(p)
+    carbs = np.zeros(2160)
+    insulin = np.full(2160, sim.b_star[0])
+    for day in (0, 1440):
+        for meal in default_scenario().meals.daily:
+            t = day + meal.minute_of_day
+            if t < 2160:
+                carbs[t] = meal.carbs_g
+                insulin[t] += 1000.0 * meal.carbs_g / cohort.carb_ratio_g_per_U[i]
+    bg = sim.advance(carbs[None], insulin[None])[0]
+    y0, _ = steady_state(p)
+    ref = reference_bg(y0[:, 0], carbs, insulin, {name: float(getattr(p, name)[0]) for name in PARAMETER_NAMES})
+    assert ref.max() - ref.min() > 40.0  # a real excursion
+    assert np.max(np.abs(bg - ref)) < 0.1
