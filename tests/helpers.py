@@ -73,3 +73,16 @@ def markdown_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
             tables.append((block[0], block[2:]))
             block = []
     return tables
+
+
+def write_synthetic_bg(folder: Path, episodes: int, minutes: int) -> None:
+    """A round-1 ``bg.csv`` (no ``guarded``/``patient`` columns) of ``episodes`` × ``minutes``
+    rows: glucose 120 + 30·sin(2π·minute/720 + episode) mg/dL, basal 6.4 mU/min, no meals."""
+    import numpy as np
+
+    episode, minute = np.repeat(np.arange(episodes), minutes), np.tile(np.arange(minutes), episodes)
+    bg = 120 + 30 * np.sin(2 * np.pi * minute / 720 + episode)
+    zeros = np.zeros(episode.size)
+    np.savetxt(folder / "bg.csv", np.column_stack([episode, minute, bg, zeros + 6.4, zeros, zeros, bg]),
+               fmt=["%d", "%d", "%.2f", "%.1f", "%.0f", "%.0f", "%.2f"], delimiter=",", comments="",
+               header="episode,minute,bg_mgdl,basal_mU_min,bolus_mU,carbs_g,cgm_mgdl")

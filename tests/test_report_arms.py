@@ -26,7 +26,7 @@ from apsim.report.collect import collect_runs
 from apsim.report.selection import SELECTION_COLUMNS, select_arm, write_selection
 from apsim.runs.rundir import EvaluationRecord, RunDir, TrainingRecord
 from apsim.scenario import default_scenario
-from helpers import markdown_tables, read_rows, run_apsim
+from helpers import markdown_tables, read_rows, run_apsim, write_synthetic_bg
 
 BASE = default_scenario().model_dump(mode="json")
 MINUTES = BASE["duration_min"]
@@ -73,12 +73,7 @@ def make_eval(folder: Path, algo: str, arm: str, *, seed: int | None = 0, eval_s
     ep_columns = list(CONSENSUS_COLUMNS if events is None else EPISODE_COLUMNS)
     _write_csv(folder / "episodes.csv", ["episode", "seed", "return", *ep_columns],
                [[k, eval_seed, -1.0, *(per_episode[c][k] for c in ep_columns)] for k in range(n_episodes)])
-    episode, minute = np.repeat(np.arange(n_episodes), MINUTES), np.tile(np.arange(MINUTES), n_episodes)
-    bg = 120 + 30 * np.sin(2 * np.pi * minute / 720 + episode)
-    zeros = np.zeros(episode.size)
-    np.savetxt(folder / "bg.csv", np.column_stack([episode, minute, bg, zeros + 6.4, zeros, zeros, bg]),
-               fmt=["%d", "%d", "%.2f", "%.1f", "%.0f", "%.0f", "%.2f"], delimiter=",", comments="",
-               header="episode,minute,bg_mgdl,basal_mU_min,bolus_mU,carbs_g,cgm_mgdl")
+    write_synthetic_bg(folder, n_episodes, MINUTES)
     return folder
 
 

@@ -26,7 +26,7 @@ from apsim.report.collect import collect_runs
 from apsim.report.tables import PATIENT_COLUMNS, group_evaluations, has_cohort, patient_rows
 from apsim.runs.rundir import EvaluationRecord, RunDir
 from apsim.scenario import load_scenario
-from helpers import markdown_tables, read_rows
+from helpers import markdown_tables, read_rows, write_synthetic_bg
 from test_report_reference import _append_columns
 
 COHORT = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "cohort30-split.yaml").model_dump(
@@ -78,12 +78,7 @@ def make_cohort_eval(folder: Path, algo: str, arm: str = "cohort", *, seed: int 
     arms._write_csv(folder / "episodes.csv", ["episode", "patient", "seed", "draw", "return", *EPISODE_COLUMNS],
                     [[k, names[k], 1000, k % EPISODES, -1.0, *(per_episode[c][k] for c in EPISODE_COLUMNS)]
                      for k in range(n)])
-    episode, minute = np.repeat(np.arange(n), MINUTES), np.tile(np.arange(MINUTES), n)
-    bg = 120 + 30 * np.sin(2 * np.pi * minute / 720 + episode)
-    zeros = np.zeros(episode.size)
-    np.savetxt(folder / "bg.csv", np.column_stack([episode, minute, bg, zeros + 6.4, zeros, zeros, bg]),
-               fmt=["%d", "%d", "%.2f", "%.1f", "%.0f", "%.0f", "%.2f"], delimiter=",", comments="",
-               header="episode,minute,bg_mgdl,basal_mU_min,bolus_mU,carbs_g,cgm_mgdl")
+    write_synthetic_bg(folder, n, MINUTES)
     return folder
 
 

@@ -145,6 +145,17 @@ def _no_data(ax, message: str = "no data", y: float = 0.5) -> None:
             fontsize=12, color="0.4")
 
 
+def _empty_figure(title: str, xlabel: str, ylabel: str) -> Figure:
+    """A small figure with one labelled, empty axes that says "no data"."""
+    figure = _new_figure(6.0, 3.5)
+    ax = figure.subplots()
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    _no_data(ax)
+    return figure
+
+
 def _mean_sd(bg: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     """Mean per minute across episodes and the SD (ddof 1), or None for one episode."""
     mean = bg.mean(axis=0)
@@ -417,13 +428,7 @@ def draw_mean_bg_grid(panels: Mapping[str, ArrayLike], title: str, *, ncols: int
     """
     data = {str(label): _episodes(f"panel {label!r}", bg) for label, bg in panels.items()}
     if not data:
-        figure = _new_figure(6.0, 3.5)
-        ax = figure.subplots()
-        ax.set_title(title)
-        ax.set_xlabel(_TIME_LABEL)
-        ax.set_ylabel(_GLUCOSE_LABEL)
-        _no_data(ax)
-        return figure
+        return _empty_figure(title, _TIME_LABEL, _GLUCOSE_LABEL)
 
     figure, axes = _panel_grid(len(data), title, ncols)
     for k, (ax, (label, bg)) in enumerate(zip(axes.flat, data.items())):
@@ -530,13 +535,7 @@ def draw_agp(
     data = {str(label): _episodes(f"panel {label!r}", bg) for label, bg in panels.items()}
     day_hours = mpd / 60.0
     if not data:
-        figure = _new_figure(6.0, 3.5)
-        ax = figure.subplots()
-        ax.set_title(title)
-        ax.set_xlabel("time of day (h)")
-        ax.set_ylabel(_GLUCOSE_LABEL)
-        _no_data(ax)
-        return figure
+        return _empty_figure(title, "time of day (h)", _GLUCOSE_LABEL)
 
     figure, axes = _panel_grid(len(data), title, ncols)
     for k, (ax, (label, bg)) in enumerate(zip(axes.flat, data.items())):
@@ -600,13 +599,7 @@ def draw_eval_curves(
         if kept:
             prepared[str(column)] = kept
     if not prepared:
-        figure = _new_figure(6.0, 3.5)
-        ax = figure.subplots()
-        ax.set_title(title)
-        ax.set_xlabel("training step")
-        ax.set_ylabel("TIR 70-180 (%)")
-        _no_data(ax)
-        return figure
+        return _empty_figure(title, "training step", "TIR 70-180 (%)")
 
     names = list(dict.fromkeys(algo for algos in prepared.values() for algo in algos))
     colour = dict(zip(names, _colours(len(names))))
@@ -667,13 +660,7 @@ def draw_patient_tir(panels: Mapping[str, Mapping[str, ArrayLike]], title: str) 
             prepared[str(column)] = kept
     ylabel = "TIR 70-180 mg/dL (% of time)"
     if not prepared:
-        figure = _new_figure(6.0, 3.5)
-        ax = figure.subplots()
-        ax.set_title(title)
-        ax.set_xlabel("algorithm")
-        ax.set_ylabel(ylabel)
-        _no_data(ax)
-        return figure
+        return _empty_figure(title, "algorithm", ylabel)
 
     names = list(dict.fromkeys(algo for algos in prepared.values() for algo in algos))
     colour = dict(zip(names, _colours(len(names))))

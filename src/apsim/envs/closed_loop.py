@@ -232,7 +232,6 @@ class ClosedLoop:
     def get_state(self) -> dict:
         """Everything needed to continue the current episodes exactly (numpy arrays)."""
         state = {
-            "patient": self.patient.copy(),
             "sim": self.sim.state.copy(),
             "carbs": self.carbs.copy(),
             "bolus": self.bolus.copy(),
@@ -247,6 +246,8 @@ class ClosedLoop:
             state["extras"] = self.extras.get_state()
         if self.guard is not None:
             state["guard"] = self.guard.get_state()
+        if self.cohort is not None:
+            state["patient"] = self.patient.copy()
         return state
 
     def set_state(self, state: dict) -> None:

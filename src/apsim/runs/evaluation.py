@@ -22,6 +22,7 @@ import numpy as np
 
 from apsim import metrics
 from apsim.artifacts.io import write_columns_csv, write_csv
+from apsim.cohort.files import U_H_PER_MU_MIN
 from apsim.envs.core import EnvCore
 from apsim.envs.guards import GuardRegistry
 from apsim.envs.rewards import RewardRegistry
@@ -182,9 +183,6 @@ def write_episodes_csv(path: Path, result: EvaluationResult) -> Path:
     ]
     return write_csv(path, header, rows)
 
-
-U_H_PER_MU_MIN = 60.0 / 1000.0
-"""1 mU/min is 0.06 U/h."""
 
 #: Counts that ``patients.csv`` sums over a patient's episodes; every other metric is averaged.
 _COUNTS = ("hypo70_events", "hypo54_events", "guarded_minutes")
