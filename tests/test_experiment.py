@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -440,3 +441,27 @@ def test_experiment3_reuses_experiment1_trainings(finished, monkeypatch):
     assert [(r["algo"], float(r["skip_prob"])) for r in rows] == [("basal", 0.0), ("basal", 0.1), ("dqn", 0.0),
                                                                  ("dqn", 0.1)]
     assert (three / "report" / "learning_curves.png").read_bytes()[:8] == PNG_MAGIC
+
+
+# --------------------------------------------------------------------------- backends
+
+
+def test_ray_backend_without_ray_exits_2_with_the_install_command(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError, installed or not
+    path = write_experiment(tmp_path / "files")
+    code, _, err = run_apsim("experiment", path, *TINY, "--backend", "ray", "--out", tmp_path / "out")
+    assert code == 2
+    assert problems_of(err) == ['error: --backend ray needs Ray, which is not installed: pip install "apsim[ray]"']
+    assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+@pytest.mark.parametrize(("args", "expected"), [
+    (("--backend", "dask"), "error: --backend 'dask': expected 'local' or 'ray'"),
+    (("--address", "auto"), "error: --address is only for --backend ray"),
+])
+def test_bad_backend_options_exit_2(tmp_path, args, expected):
+    path = write_experiment(tmp_path / "files")
+    code, _, err = run_apsim("experiment", path, *TINY, *args, "--out", tmp_path / "out")
+    assert code == 2
+    assert problems_of(err) == [expected]
+    assert not (tmp_path / "out").exists()

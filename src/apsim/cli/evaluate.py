@@ -112,7 +112,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
             started = time.perf_counter()
             summary = evaluate_run(
                 policy, name, config, s, episodes=episodes, seed=seed, out=target, overwrite=overwrite,
-                run=run, plugin_versions=plugin_versions(ctx.pm), train_seed=train_seed, rewards=ctx.rewards,
+                run=run, plugin_versions=plugin_versions(ctx.pm, ctx.algorithms), train_seed=train_seed, rewards=ctx.rewards,
                 guards=ctx.guards, patients=split, bg_episodes=bg_episodes,
             )
             print_summary(summary, as_json, time.perf_counter() - started, target)

@@ -62,7 +62,9 @@ def add_commands(app: typer.Typer, ctx) -> None:
     def experiment_command(
         file: Path = typer.Argument(..., help="An experiment file (YAML or TOML)."),
         out: Path = typer.Option(None, "--out", help="Output directory (default runs/<experiment name>/)."),
-        jobs: int = typer.Option(1, "--jobs", min=1, help="Worker processes."),
+        jobs: int = typer.Option(None, "--jobs", min=1, help="Jobs at a time (default: 1 locally; with --backend ray, every CPU Ray has)."),
+        backend: str = typer.Option("local", "--backend", help="Where jobs run: local (worker processes) or ray (Ray tasks; needs apsim[ray])."),
+        address: str = typer.Option(None, "--address", help="With --backend ray: the Ray cluster to use (e.g. auto, or ray://HEAD:10001); default a local Ray."),
         set_: list[str] = typer.Option(None, "--set", help="Override a field by dotted path: steps=2000, overrides.all.batch_size=512."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Write into a directory that is not this experiment's, and retrain runs of another configuration."),
     ) -> None:
@@ -78,9 +80,10 @@ def add_commands(app: typer.Typer, ctx) -> None:
             display = ExperimentDisplay()
             started = time.perf_counter()
             try:
-                outcomes = run_experiment(experiment, scenario, ctx.algorithms, target, jobs=jobs, display=display,
-                                          plugin_versions=plugin_versions(ctx.pm), rewards=ctx.rewards,
-                                          overwrite=overwrite, guards=ctx.guards)
+                outcomes = run_experiment(experiment, scenario, ctx.algorithms, target,
+                                          jobs=jobs if jobs is not None or backend == "ray" else 1, display=display,
+                                          plugin_versions=plugin_versions(ctx.pm, ctx.algorithms), rewards=ctx.rewards,
+                                          overwrite=overwrite, guards=ctx.guards, backend=backend, address=address)
             finally:
                 display.stop()
             failed = [o for o in outcomes if not o.ok]

@@ -91,7 +91,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
             with TrainingProgress(steps, label) as bar:
                 outcomes = train_group(
                     spec, config, s, steps=steps, seeds=group, outs=targets, resume=resume,
-                    checkpoint_every=checkpoint_every, plugin_versions=plugin_versions(ctx.pm), progress=bar,
+                    checkpoint_every=checkpoint_every, plugin_versions=plugin_versions(ctx.pm, ctx.algorithms), progress=bar,
                     rewards=ctx.rewards, eval_every=eval_every or None, guards=ctx.guards,
                 )
             episodes = ", ".join(str(o.episodes) for o in outcomes)

@@ -31,6 +31,7 @@ import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,6 +95,17 @@ class Job:
     def reused(self) -> bool:
         """Whether every training of the job comes from another experiment."""
         return all(r.reused for r in self.runs)
+
+
+def job_directories(job: Job) -> tuple[list[Path], list[Path]]:
+    """(the run directories ``job`` writes, those it only reads): its trainings, evaluations and
+    selections, and the finished trainings it reuses from another experiment."""
+    writes, reads = [], []
+    for run in job.runs:
+        if run.train_dir is not None:
+            (reads if run.reused else writes).append(run.train_dir)
+        writes.extend(folder for _, folder in (*run.evaluations, *run.selections))
+    return writes, reads
 
 
 @dataclass
@@ -191,11 +203,13 @@ def _plan_run(experiment: Experiment, arm: str | None, scenario: Scenario, spec,
 
 
 def _train_job(job: Job, spec, config, scenario: Scenario, experiment: Experiment, registry: AlgorithmRegistry,
-               versions, rewards, guards, report, skipped: list[str], notes: list[str]) -> list[tuple[Run, Any, dict]]:
+               versions, rewards, guards, report, skipped: list[str], notes: list[str],
+               where: Callable[[Path], Path]) -> list[tuple[Run, Any, dict]]:
     """Train the job's runs that need it, together; (run, policy, config record) of every run.
 
     Runs are grouped by what they need (a fresh start, a resume, a replacement), and each
-    group trains in one call; members' results do not depend on their companions.
+    group trains in one call; members' results do not depend on their companions. ``where``
+    maps a run's directory to the place its files are read and written.
     """
     from apsim.runs.train import train_group
     from apsim.runs.trained import load_trained_policy
@@ -206,7 +220,7 @@ def _train_job(job: Job, spec, config, scenario: Scenario, experiment: Experimen
     for run in job.runs:
         expected = training_record(spec, config, scenario, steps=experiment.steps, seed=run.seed,
                                    checkpoint_every=CHECKPOINT_EVERY, plugin_versions=versions)
-        status = RunDir(run.train_dir).status(expected)
+        status = RunDir(where(run.train_dir)).status(expected)
         if status == "complete":
             skipped.append(f"training {run.label}")
         elif status == "stale" and not run.retrain:
@@ -218,11 +232,11 @@ def _train_job(job: Job, spec, config, scenario: Scenario, experiment: Experimen
     for mode, members in modes.items():
         if members:
             train_group(spec, config, scenario, steps=experiment.steps, seeds=[r.seed for r in members],
-                        outs=[r.train_dir for r in members], resume=mode == "resume", overwrite=mode == "replace",
+                        outs=[where(r.train_dir) for r in members], resume=mode == "resume", overwrite=mode == "replace",
                         plugin_versions=versions, progress=report, rewards=rewards, guards=guards)
     trained = []
     for run in job.runs:
-        _, policy, config_record, _, _ = load_trained_policy(registry, run.train_dir)
+        _, policy, config_record, _, _ = load_trained_policy(registry, where(run.train_dir))
         trained.append((run, policy, config_record))
     return trained
 
@@ -269,18 +283,34 @@ def _run_in_worker(job: Job, scenario_data: dict, experiment_data: dict, index: 
     return run_job(job, scenario_data, experiment_data, None, _WORKER_QUEUE, index)
 
 
+def storage_path(root: Path, path: Path) -> Path:
+    """Where ``path`` (absolute or relative) lives under the scratch directory ``root`` of a
+    remote worker: ``root/abs/...`` or ``root/rel/...``, so distinct paths never collide."""
+    path = Path(path)
+    return root / ("abs" if path.is_absolute() else "rel") / Path(*path.parts[1 if path.is_absolute() else 0:])
+
+
 def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: AlgorithmRegistry | None = None,
             queue: Any = None, index: int = 0, versions: dict[str, str] | None = None,
-            rewards: Any = None, guards: Any = None) -> JobOutcome:
+            rewards: Any = None, guards: Any = None, root: Path | None = None,
+            expected_versions: dict[str, str] | None = None) -> JobOutcome:
     """Train (or resume, or skip) and evaluate one job; never raises.
 
     ``versions``, ``rewards`` and ``guards`` are the plugin versions recorded with the runs and
     the reward and guard registries when ``registry`` is given (a worker process without a
-    registry builds its own plugin manager and takes all four from it).
+    registry builds its own plugin manager and takes all four from it). With ``root``, every
+    run directory is read and written at its :func:`storage_path` under ``root`` (a remote
+    worker's scratch copy), while records still name the experiment's own paths. With
+    ``expected_versions`` (the driver's ``package_versions``), a worker whose Python, apsim,
+    core packages or plugins differ fails the job instead of recording other versions.
     """
     started = time.perf_counter()
     skipped: list[str] = []
     notes: list[str] = []
+
+    def where(path: Path) -> Path:
+        return path if root is None else storage_path(root, path)
+
     try:
         from apsim.agents.loop import configure_torch
         from apsim.plugins import collect_algorithms, collect_guards, collect_rewards, make_plugin_manager, plugin_versions
@@ -289,8 +319,11 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
         configure_torch(1)
         if registry is None:
             pm = make_plugin_manager()
-            registry, rewards, versions = collect_algorithms(pm), collect_rewards(pm), plugin_versions(pm)
+            registry, rewards = collect_algorithms(pm), collect_rewards(pm)
+            versions = plugin_versions(pm, registry)
             guards = collect_guards(pm)
+        if expected_versions is not None:
+            _check_versions(package_versions(versions), expected_versions)
         experiment = Experiment.model_validate(experiment_data)
         scenario = Scenario.model_validate(job.scenario if job.scenario is not None else scenario_data)
         spec = registry.get(job.algo)
@@ -301,20 +334,20 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
                 queue.put((index, steps))
 
         policies = _train_job(job, spec, config, scenario, experiment, registry, versions, rewards, guards, report,
-                              skipped, notes)
+                              skipped, notes, where)
         for run, policy, config_record in policies:
             targets = [(experiment.evaluation.seed, "evaluation", run.evaluations),
                        (experiment.evaluation.selection_seed, "selection", run.selections)]
             for seed, kind, folders in targets:
                 for skip_prob, eval_dir in folders:
-                    status = RunDir(eval_dir).status(expected_evaluation(run, experiment, scenario, skip_prob, seed))
+                    status = RunDir(where(eval_dir)).status(expected_evaluation(run, experiment, scenario, skip_prob, seed))
                     if status == "complete":
                         skipped.append(f"{kind} {run.label} skip {skip_prob:g}")
                         continue
                     if status == "stale":
                         notes.append(f"re-evaluated ({kind}) {run.label} skip {skip_prob:g}: configuration changed")
                     evaluate_run(policy, run.algo, config_record, scenario.with_skip_prob(skip_prob),
-                                 episodes=experiment.evaluation.episodes, seed=seed, out=eval_dir, overwrite=True,
+                                 episodes=experiment.evaluation.episodes, seed=seed, out=where(eval_dir), overwrite=True,
                                  run=run.train_dir, plugin_versions=versions, train_seed=run.seed, rewards=rewards,
                                  guards=guards, patients=experiment.evaluation.patients,
                                  bg_episodes=experiment.evaluation.bg_episodes)
@@ -326,8 +359,16 @@ def run_job(job: Job, scenario_data: dict, experiment_data: dict, registry: Algo
     except Exception as err:
         detail = " ".join(f"{type(err).__name__}: {err}".split())
         last = traceback.extract_tb(err.__traceback__)[-1] if err.__traceback__ else None
-        where = f" (at {Path(last.filename).name}:{last.lineno})" if last else ""
-        return JobOutcome(job, False, detail + where, time.perf_counter() - started)
+        at = f" (at {Path(last.filename).name}:{last.lineno})" if last else ""
+        return JobOutcome(job, False, detail + at, time.perf_counter() - started)
+
+
+def _check_versions(mine: dict[str, str], expected: dict[str, str]) -> None:
+    """An ApsimError naming every package whose version here differs from the driver's."""
+    differ = [f"{name} {mine.get(name, 'missing')} here, {expected.get(name, 'missing')} on the driver"
+              for name in sorted(set(mine) | set(expected)) if mine.get(name) != expected.get(name)]
+    if differ:
+        raise InputError(f"this worker's packages differ from the driver's: {'; '.join(differ)}")
 
 
 EXPERIMENT_RECORD = "experiment.json"
@@ -359,15 +400,27 @@ def check_output_dir(out: Path, experiment: Experiment, *, overwrite: bool = Fal
 
 
 def run_experiment(experiment: Experiment, scenario: Scenario, registry: AlgorithmRegistry, out: Path, *,
-                   jobs: int = 1, display: Any = None, use_processes: bool | None = None,
+                   jobs: int | None = 1, display: Any = None, use_processes: bool | None = None,
                    plugin_versions: dict[str, str] | None = None, rewards: Any = None,
-                   overwrite: bool = False, guards: Any = None) -> list[JobOutcome]:
+                   overwrite: bool = False, guards: Any = None, backend: str = "local",
+                   address: str | None = None) -> list[JobOutcome]:
     """Run every job, ``jobs`` at a time in worker processes (in-process when ``jobs`` is 1).
 
     ``display`` (optional) gets ``start(jobs)``, ``update(index, steps)`` and
     ``finish(outcome)`` calls. ``out`` must be empty, missing, or this experiment's own
     directory (``overwrite`` lifts that, and replaces trainings of another configuration).
+    ``backend="ray"`` runs each job as a Ray task instead (:mod:`apsim.experiments.ray_backend`;
+    ``address`` is the cluster's, None starts a local Ray with ``jobs`` CPUs), and this process
+    writes every file the tasks return.
     """
+    if backend == "ray":
+        from apsim.experiments.ray_backend import require_ray
+
+        require_ray()  # before anything is written
+    elif backend != "local":
+        raise InputError(f"--backend {backend!r}: expected 'local' or 'ray'")
+    elif address is not None:
+        raise InputError("--address is only for --backend ray")
     out = Path(out)
     check_output_dir(out, experiment, overwrite=overwrite)
     scenario = resolve_guard(scenario, guards)
@@ -388,6 +441,12 @@ def run_experiment(experiment: Experiment, scenario: Scenario, registry: Algorit
         if display is not None:
             display.start(planned, experiment.steps)
         scenario_data, experiment_data = scenario.model_dump(mode="json"), experiment.model_dump(mode="json")
+        if backend == "ray":
+            from apsim.experiments.ray_backend import run_in_ray
+
+            return run_in_ray(planned, scenario_data, experiment_data, jobs=jobs, address=address, display=display,
+                              versions=package_versions(plugin_versions))
+        jobs = jobs or 1
         in_process = (jobs <= 1) if use_processes is None else not use_processes
         if in_process:
             outcomes: list[JobOutcome] = []

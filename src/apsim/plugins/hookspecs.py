@@ -18,12 +18,14 @@ hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
 @hookspec
 def register_algorithms(register) -> None:
     """Register algorithms by calling
-    ``register(name, factory, config, summary, kind="baseline" | "learning")``.
+    ``register(name, factory, config, summary, kind="baseline" | "learning", requires=())``.
 
     ``factory(config, scenario, seed)`` returns an :class:`apsim.policy.Policy` (a
     :class:`apsim.policy.TrainablePolicy` when ``kind="learning"``). ``config`` is a pydantic
     model class with ``extra="forbid"`` whose defaults are the algorithm's defaults; ``apsim
-    train --set key=value`` is validated against it. ``summary`` is one line.
+    train --set key=value`` is validated against it. ``summary`` is one line. ``requires``
+    names the distributions (e.g. ``"stable-baselines3"``) whose versions every run's
+    ``config.json`` records beside apsim's and the plugins'.
     """
 
 

@@ -115,14 +115,14 @@ def collect_algorithms(pm: PluginManager) -> AlgorithmRegistry:
     def make_register(plugin: object, plugin_name: str):
         package, version = pm.origin(plugin)
 
-        def register(name, factory, config, summary="", kind="learning"):
-            problems = check_registration(name, factory, config, summary, kind)
+        def register(name, factory, config, summary="", kind="learning", requires=()):
+            problems = check_registration(name, factory, config, summary, kind, requires)
             if not problems and name in registry:
                 problems = [f"algorithm {name!r} is already registered by {registry.get(name).package}"]
             if problems:
                 pm.warnings.extend(f"plugin {plugin_name!r}: {p}; ignored" for p in problems)
                 return
-            registry.add(AlgorithmSpec(name, factory, config, summary, kind, package, version))
+            registry.add(AlgorithmSpec(name, factory, config, summary, kind, package, version, tuple(requires)))
 
         return register
 
@@ -178,6 +178,21 @@ def collect_guards(pm: PluginManager, registry: GuardRegistry | None = None) -> 
     return registry
 
 
-def plugin_versions(pm: PluginManager) -> dict[str, str]:
-    """Package versions of every loaded plugin, for the run's ``config.json``."""
-    return {package: version for package, version in pm.origins.values() if package != "test"}
+def plugin_versions(pm: PluginManager, algorithms: AlgorithmRegistry | None = None) -> dict[str, str]:
+    """Package versions of every loaded plugin, for the run's ``config.json``, and (given the
+    registry) of every distribution a registered algorithm ``requires`` ("not installed" when
+    it is missing)."""
+    versions = {package: version for package, version in pm.origins.values() if package != "test"}
+    for spec in algorithms.specs() if algorithms is not None else ():
+        for name in spec.requires:
+            versions.setdefault(name, _distribution_version(name))
+    return versions
+
+
+def _distribution_version(name: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "not installed"

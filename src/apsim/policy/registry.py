@@ -17,8 +17,9 @@ _NAME = re.compile(r"^[a-z][a-z0-9_-]*$")
 
 @dataclass(frozen=True)
 class AlgorithmSpec:
-    """A registered algorithm: its name, policy factory, config model, summary, kind and the
-    package (and version) that provides it."""
+    """A registered algorithm: its name, policy factory, config model, summary, kind, the
+    package (and version) that provides it, and the distributions it ``requires`` beyond
+    apsim's own (their versions go into every run's ``config.json``)."""
 
     name: str
     factory: Callable[..., Any]
@@ -27,15 +28,18 @@ class AlgorithmSpec:
     kind: Kind
     package: str
     version: str
+    requires: tuple[str, ...] = ()
 
     def make_config(self, values: dict[str, Any] | None = None) -> BaseModel:
         """The config with ``values`` applied over the defaults (validated)."""
         return self.config.model_validate(values or {})
 
 
-def check_registration(name: Any, factory: Any, config: Any, summary: Any, kind: Any) -> list[str]:
+def check_registration(name: Any, factory: Any, config: Any, summary: Any, kind: Any, requires: Any = ()) -> list[str]:
     """Problems with one ``register(...)`` call, empty when it is valid."""
     problems = []
+    if isinstance(requires, str) or not all(isinstance(r, str) and r for r in requires or ()):
+        problems.append(f"algorithm {name!r}: requires must be a list of distribution names")
     if not isinstance(name, str) or not _NAME.match(name):
         problems.append(f"algorithm name {name!r} must be lower-case letters, digits, '-' or '_'")
     if not callable(factory):
