@@ -35,6 +35,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("experiments",),
     ("report",),
     ("cli",),
+    ("integrations",),  # adapters to other libraries (SB3): for users' code, never imported by apsim
 ]
 COMPAT = "training"
 ROOT_MODULES = {"__init__", "__main__"}  # the package facade and ``python -m apsim``

@@ -587,3 +587,53 @@ def test_the_docs_describe_every_hook_and_the_env_var():
     text = DOCS.read_text(encoding="utf-8")
     for word in ("register_algorithms(register)", "register_rewards(register)", AUTOLOAD_ENV, "[project.entry-points.apsim]"):
         assert word in text, word
+
+
+# --- requires: the distributions an algorithm needs, recorded with their versions ----------
+
+MISSING_DISTRIBUTION = "apsim-test-no-such-distribution"
+
+
+def needs(*requires, name: str = "needs") -> Registers:
+    """A plugin registering the baseline ``needs-deps`` with ``requires=requires``."""
+    return Registers(name, "needs-deps", ConstantPolicy, ConstantConfig, "needs other distributions",
+                     kind="baseline", requires=requires)
+
+
+def test_requires_puts_the_distribution_s_version_into_plugin_versions():
+    from importlib.metadata import version
+
+    pm = make_plugin_manager(plugins=[needs("numpy")], autoload=False)
+    registry = collect_algorithms(pm)
+    assert pm.warnings == []
+    assert registry.get("needs-deps").requires == ("numpy",)
+    assert plugin_versions(pm, registry) == {"apsim": apsim.__version__, "numpy": version("numpy")}
+    assert plugin_versions(pm) == {"apsim": apsim.__version__}  # without the registry: the plugins only
+    assert registry.get("basal").requires == ()
+
+
+def test_a_required_distribution_that_is_missing_reads_not_installed():
+    pm = make_plugin_manager(plugins=[needs(MISSING_DISTRIBUTION)], autoload=False)
+    registry = collect_algorithms(pm)
+    assert pm.warnings == []  # a missing distribution is recorded, not refused
+    assert plugin_versions(pm, registry)[MISSING_DISTRIBUTION] == "not installed"
+
+
+def test_requires_reaches_the_run_s_config_json(tmp_path):
+    out = tmp_path / "eval"
+    pm = make_plugin_manager(plugins=[needs(MISSING_DISTRIBUTION)], autoload=False)
+    result = runner().invoke(build_app(pm), ["evaluate", "--algo", "needs-deps", "--episodes", "1", "--out", str(out)])
+    assert result.exit_code == 0, result.stderr
+    assert json.loads((out / "config.json").read_text())["versions"][MISSING_DISTRIBUTION] == "not installed"
+
+
+@pytest.mark.parametrize("requires", ["numpy", ("numpy", 3), ("numpy", "")], ids=["a-str", "a-non-str-entry", "an-empty-name"])
+def test_an_invalid_requires_is_one_warning_and_the_registration_is_dropped(requires):
+    bad = Registers("bad_requires", "needs-deps", ConstantPolicy, ConstantConfig, "x", kind="baseline",
+                    requires=requires)
+    pm = make_plugin_manager(plugins=[bad, ConstantPlugin()], autoload=False)
+    registry = collect_algorithms(pm)
+    [warning] = pm.warnings
+    assert warning.startswith("plugin 'bad_requires': ") and warning.endswith("; ignored")
+    assert "requires must be a list of distribution names" in warning and "\n" not in warning
+    assert "needs-deps" not in registry and "const-basal" in registry

@@ -66,48 +66,73 @@ class DQNFamilyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     # switches
-    double: bool = False
-    dueling: bool = False
-    prioritized: bool = False
-    noisy: bool = False
-    distributional: bool = False
-    n_step: int = Field(1, ge=1)
+    double: bool = Field(False, description="Double DQN: the online net selects the next action, the target net "
+                         "evaluates it (van Hasselt et al. 2016, eq. 4).")
+    dueling: bool = Field(False, description="Dueling value and advantage streams, combined as V + A − mean(A) "
+                          "(Wang et al. 2016, eq. 9).")
+    prioritized: bool = Field(False, description="Proportional prioritized replay with importance weights "
+                              "(Schaul et al. 2016).")
+    noisy: bool = Field(False, description="Factorised Gaussian NoisyNet layers explore instead of ε-greedy "
+                        "(Fortunato et al. 2018).")
+    distributional: bool = Field(False, description="C51: a categorical return distribution on a fixed "
+                                 "support of atoms, cross-entropy loss (Bellemare et al. 2017).")
+    n_step: int = Field(1, ge=1, description="Rewards summed before bootstrapping [steps]; 1 is one-step "
+                        "Q-learning (Rainbow: 3, Hessel et al. 2018).")
 
     # architecture
-    hidden_size: int = Field(64, ge=1)
-    hidden_layers: int = Field(4, ge=1)
-    shared_layers: int = Field(0, ge=0)
-    plain_layers: int = Field(0, ge=0)
+    hidden_size: int = Field(64, ge=1, description="Units in each hidden layer [-] (64, source study).")
+    hidden_layers: int = Field(4, ge=1, description="Fully connected ReLU layers on each path from input to "
+                               "output [-] (4, source study).")
+    shared_layers: int = Field(0, ge=0, description="With dueling: hidden layers shared before the value/advantage "
+                               "split [-] (Rainbow: 1); ignored without dueling.")
+    plain_layers: int = Field(0, ge=0, description="With noisy: the first layers that stay plain, counted from "
+                              "the input [-] (C51: 2, Rainbow: 1); ignored without noisy.")
 
     # C51 support
-    atoms: int = Field(51, ge=2)
-    v_min: float | None = None
-    v_max: float | None = None
+    atoms: int = Field(51, ge=2, description="Atoms of the C51 support [-] (51, Bellemare et al. 2017).")
+    v_min: float | None = Field(None, description="Lowest atom of the C51 support [return units]; null: "
+                                "min(r_min, 0)/(1 − γ) from the reward's bounds, plus a terminating penalty.")
+    v_max: float | None = Field(None, description="Highest atom of the C51 support [return units]; null: "
+                                "max(r_max, 0)/(1 − γ) from the reward's bounds.")
 
     # optimisation
-    lr: float = Field(1e-3, gt=0)
-    gamma: float = Field(0.99, gt=0, le=1)
-    batch_size: int = Field(128, ge=1)
-    buffer_size: int = Field(100_000, ge=1)
-    learning_starts: int | None = Field(None, ge=1)
-    target_update_interval: int = Field(100, ge=1)
-    loss: Literal["mse", "huber"] = "mse"
-    grad_clip_norm: float | None = Field(10.0, gt=0)
-    updates_per_step: int = Field(1, ge=1)
+    lr: float = Field(1e-3, gt=0, description="Adam learning rate [-] (1e-3, source study).")
+    gamma: float = Field(0.99, gt=0, le=1, description="Discount factor γ per decision step [-] (0.99, source "
+                         "study).")
+    batch_size: int = Field(128, ge=1, description="Transitions per gradient update [-] (128, source study).")
+    buffer_size: int = Field(100_000, ge=1, description="Replay capacity [transitions] (1e5, source study).")
+    learning_starts: int | None = Field(None, ge=1, description="Transitions stored before the first update "
+                                        "[transitions]; null: one batch (source study).")
+    target_update_interval: int = Field(100, ge=1, description="Env steps between hard copies of the online "
+                                        "net into the target net [steps] (100, source study).")
+    loss: Literal["mse", "huber"] = Field("mse", description="TD loss: mse (source study) or huber with δ = 1 "
+                                          "(Mnih et al. 2015 clip the error to [−1, 1]).")
+    grad_clip_norm: float | None = Field(10.0, gt=0, description="Largest global L2 norm of the gradient [-], "
+                                         "against the −1000 penalty's huge TD errors; null: no clipping.")
+    updates_per_step: int = Field(1, ge=1, description="Gradient updates per env step once learning has "
+                                  "started [-].")
 
     # ε-greedy
-    eps_start: float = Field(1.0, ge=0, le=1)
-    eps_final: float = Field(0.01, ge=0, le=1)
-    eps_decay: float = Field(30_000, gt=0)
+    eps_start: float = Field(1.0, ge=0, le=1, description="ε_0 of ε(t) = ε_F + (ε_0 − ε_F)·exp(−t/η), t in env "
+                             "steps [-] (1, source study); unused with noisy.")
+    eps_final: float = Field(0.01, ge=0, le=1, description="ε_F, the floor of the ε-greedy schedule [-] (0.01, "
+                             "source study).")
+    eps_decay: float = Field(30_000, gt=0, description="η, the time constant of the ε-greedy schedule [env "
+                             "steps] (3e4, source study).")
 
     # prioritized replay
-    per_alpha: float = Field(0.6, ge=0)
-    per_beta_start: float = Field(0.4, ge=0, le=1)
-    per_beta_end: float = Field(1.0, ge=0, le=1)
-    per_eps: float = Field(1e-3, gt=0)
+    per_alpha: float = Field(0.6, ge=0, description="Priority exponent α; 0 is uniform replay [-] (0.6, "
+                             "Schaul et al. 2016).")
+    per_beta_start: float = Field(0.4, ge=0, le=1, description="Importance-weight exponent β at the first step, "
+                                  "annealed linearly to per_beta_end [-] (0.4, Schaul et al. 2016).")
+    per_beta_end: float = Field(1.0, ge=0, le=1, description="β at the end of the training budget [-] (1, "
+                                "Schaul et al. 2016).")
+    per_eps: float = Field(1e-3, gt=0, description="Added to each priority (|δ|, or the C51 loss) so that "
+                           "no transition has zero priority [-].")
 
     # NoisyNet
-    noisy_sigma0: float = Field(0.5, ge=0)
+    noisy_sigma0: float = Field(0.5, ge=0, description="σ0 of the noise initialisation σ = σ0/√p, p the "
+                                "layer's inputs [-] (0.5, Fortunato et al. 2018).")
 
     @model_validator(mode="after")
     def _check_consistency(self) -> DQNFamilyConfig:

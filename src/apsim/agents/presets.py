@@ -2,7 +2,9 @@
 
 Each preset is a pydantic subclass of :class:`~apsim.agents.config.DQNFamilyConfig` that
 changes defaults only: it inherits validation and ``extra="forbid"``, and every switch can
-still be overridden (``RainbowConfig(n_step=1)`` is valid).
+still be overridden (``RainbowConfig(n_step=1)`` is valid). A field a preset changes is the
+family's field with another default (:func:`preset_default`), so it keeps its bounds and its
+description.
 """
 
 from __future__ import annotations
@@ -10,7 +12,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from pydantic.fields import FieldInfo
+
 from apsim.agents.config import DQNFamilyConfig
+
+
+def preset_default(name: str, value: Any) -> Any:
+    """The family's field ``name`` with the default ``value``: its bounds and description stay.
+
+    (A subclass that writes ``n_step: int = 3`` would replace the field, and lose ``ge=1``.)
+    """
+    return FieldInfo.merge_field_infos(DQNFamilyConfig.model_fields[name], default=value)
 
 
 class DQNConfig(DQNFamilyConfig):
@@ -20,45 +32,45 @@ class DQNConfig(DQNFamilyConfig):
 class DDQNConfig(DQNFamilyConfig):
     """Double DQN (van Hasselt et al. 2016): online net selects, target net evaluates."""
 
-    double: bool = True
+    double: bool = preset_default("double", True)
 
 
 class DuelingConfig(DQNFamilyConfig):
     """Dueling DQN (Wang et al. 2016): two streams of 4 layers, V + A − mean(A)."""
 
-    dueling: bool = True
+    dueling: bool = preset_default("dueling", True)
 
 
 class DuelingDDQNConfig(DQNFamilyConfig):
     """Dueling + double DQN."""
 
-    dueling: bool = True
-    double: bool = True
+    dueling: bool = preset_default("dueling", True)
+    double: bool = preset_default("double", True)
 
 
 class PERConfig(DQNFamilyConfig):
     """Prioritized replay (Schaul et al. 2016), α = 0.6, β 0.4 → 1, on dueling + double."""
 
-    dueling: bool = True
-    double: bool = True
-    prioritized: bool = True
+    dueling: bool = preset_default("dueling", True)
+    double: bool = preset_default("double", True)
+    prioritized: bool = preset_default("prioritized", True)
 
 
 class NoisyConfig(DQNFamilyConfig):
     """NoisyNet (Fortunato et al. 2018) in every linear layer, on dueling + double + PER."""
 
-    dueling: bool = True
-    double: bool = True
-    prioritized: bool = True
-    noisy: bool = True
+    dueling: bool = preset_default("dueling", True)
+    double: bool = preset_default("double", True)
+    prioritized: bool = preset_default("prioritized", True)
+    noisy: bool = preset_default("noisy", True)
 
 
 class CategoricalConfig(DQNFamilyConfig):
     """C51 (Bellemare et al. 2017): 51 atoms, layers 1–2 plain, 3–4 and output noisy, no ε."""
 
-    distributional: bool = True
-    noisy: bool = True
-    plain_layers: int = 2
+    distributional: bool = preset_default("distributional", True)
+    noisy: bool = preset_default("noisy", True)
+    plain_layers: int = preset_default("plain_layers", 2)
 
 
 class RainbowConfig(DQNFamilyConfig):
@@ -68,15 +80,15 @@ class RainbowConfig(DQNFamilyConfig):
     hidden + the stream's output layer).
     """
 
-    dueling: bool = True
-    double: bool = True
-    prioritized: bool = True
-    noisy: bool = True
-    distributional: bool = True
-    n_step: int = 3
-    hidden_layers: int = 3
-    shared_layers: int = 1
-    plain_layers: int = 1
+    dueling: bool = preset_default("dueling", True)
+    double: bool = preset_default("double", True)
+    prioritized: bool = preset_default("prioritized", True)
+    noisy: bool = preset_default("noisy", True)
+    distributional: bool = preset_default("distributional", True)
+    n_step: int = preset_default("n_step", 3)
+    hidden_layers: int = preset_default("hidden_layers", 3)
+    shared_layers: int = preset_default("shared_layers", 1)
+    plain_layers: int = preset_default("plain_layers", 1)
 
 
 @dataclass(frozen=True)

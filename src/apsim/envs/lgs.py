@@ -34,11 +34,14 @@ class LgsConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     suspend_mgdl: float = Field(70.0, gt=0, le=400, allow_inf_nan=False,
-                                description="suspend basal below this CGM reading [mg/dL]")
+                                description="suspend basal below this CGM reading [mg/dL] (70: Basal-IQ, "
+                                            "Forlenza et al. 2018)")
     predicted_mgdl: float = Field(80.0, gt=0, le=400, allow_inf_nan=False,
-                                  description="suspend basal when the projected reading is below this [mg/dL]")
+                                  description="suspend basal when the projected reading is below this [mg/dL] "
+                                              "(80: Basal-IQ, Forlenza et al. 2018)")
     horizon_min: float = Field(30.0, ge=0, le=240, allow_inf_nan=False,
-                               description="how far ahead the reading is projected [min]")
+                               description="how far ahead the reading is projected [min] (30: Basal-IQ, "
+                                           "Forlenza et al. 2018)")
     window_min: int = Field(20, ge=2, le=240, description="readings in the least-squares line [min, one per minute]")
     cap_mgdl: float = Field(120.0, gt=0, le=400, allow_inf_nan=False,
                             description="below this and falling, the rate is capped at b* [mg/dL]")

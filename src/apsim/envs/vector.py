@@ -4,6 +4,33 @@ Sub-environment i behaves exactly like a :class:`~apsim.envs.t1d.T1DEnv` reset w
 seed: it owns a generator seeded the same way gymnasium seeds ``Env.np_random``. Finished
 episodes are reset in the same step (``AutoresetMode.SAME_STEP``); their last observation is
 in ``infos["final_obs"]`` (masked by ``infos["_final_obs"]``).
+
+It is the ``vector_entry_point`` of ``apsim/T1D-v0``: ``gymnasium.make_vec("apsim/T1D-v0",
+num_envs=N, scenario=..., mode=..., action_mode=...)`` builds it (after ``import apsim``, or
+with the id ``"apsim:apsim/T1D-v0"``); keyword arguments are this class's.
+
+``info`` of :meth:`reset`:
+
+- ``b_star``: each patient's optimal basal rate b* [mU/min], float64, shape (N,).
+
+``infos`` of :meth:`step`, every step, about the step just taken (for a sub-env whose
+episode ended, about that episode's last step, before it was reset):
+
+- ``bg_mgdl``: plasma glucose at the end of the step [mg/dL], float64, (N,);
+- ``basal_mU_min``: the basal rate delivered, after the pump's clipping and the guard,
+  averaged over the step [mU/min], float64, (N,);
+- ``guarded_minutes``: minutes of the step in which the scenario's guard overrode the
+  requested rate (0 without a guard), int64, (N,);
+
+and only on a step where at least one episode ended (terminated or truncated):
+
+- ``final_obs``: object array (N,); entry i is the last observation of sub-env i's
+  finished episode (float32, (obs_dim,)) where ``_final_obs[i]``, None elsewhere;
+- ``_final_obs``: bool (N,), which sub-envs finished (the returned observation of those
+  is already the first of their next episode).
+
+b* is not repeated in the step's ``infos``: with a cohort scenario an autoreset can start
+another patient in a sub-env, whose b* is then in ``self.core.b_star`` [mU/min], (N,).
 """
 
 from __future__ import annotations

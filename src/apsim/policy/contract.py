@@ -119,10 +119,20 @@ class TrainingSession:
       by default; pass ``action_mode="rate"`` for continuous controllers);
     - ``record_episode(episode, step, return_, length)``: one learning-curve row per
       finished training episode;
-    - ``save_checkpoint(state)`` / ``resume_state``: a resumable state (tensors, numbers,
-      strings, lists and dicts only, so it loads with ``weights_only=True``) written
-      atomically every ``checkpoint_every`` steps (None: no checkpoints), and the one to
-      continue from on ``--resume`` (None otherwise);
+    - ``save_checkpoint(state)`` / ``resume_state``: a resumable state written atomically
+      every ``checkpoint_every`` env steps (None: no checkpoints, possible from the library's
+      ``train_run``; ``apsim train --checkpoint-every`` is at least 1, 10,000 by default),
+      and the last one saved, to continue from on ``--resume`` (None otherwise). ``state``
+      is a dict of tensors, numpy arrays of numbers or booleans, numpy scalars, Python
+      numbers, strings, None, lists, tuples and dicts, read back with ``weights_only=True``:
+      numpy arrays come back as tensors of their dtype and shape (a 0-d array with shape
+      (1,)), numpy scalars as Python numbers, any dict as a plain dict, the rest as saved
+      (tuples stay tuples). Any other object (a ``Path``, a numpy ``Generator``) is saved
+      but makes the resume fail; save ``rng.bit_generator.state`` instead. On resume the
+      learning and evaluation curves hold only the rows recorded before that checkpoint,
+      and the policy gets nothing but ``state`` back (and a fresh ``make_env``): the episode
+      in progress is lost unless ``state`` holds ``env.get_state()``, restored with
+      ``env.set_state(...)``;
     - ``progress(steps_done, episodes_done, recent_return)``: cheap progress reports;
     - ``rewards`` and ``guards``: the reward and guard registries of the plugin manager that
       started the run (pass them to environments you build yourself; ``make_env`` already
