@@ -22,11 +22,13 @@ import time
 import numpy as np
 
 from apsim.agents.algorithm import observation_normalisation
+from apsim.agents.distributional import resolve_support
 from apsim.agents.dqn import DQNAgent
 from apsim.agents.group import GroupLearner
 from apsim.agents.loop import configure_torch
 from apsim.agents.presets import PRESETS
 from apsim.agents.replay import Transitions
+from apsim.envs.rewards import builtin_rewards
 from apsim.envs.vector import T1DVectorEnv
 from apsim.scenario import default_scenario
 
@@ -70,8 +72,10 @@ def timer(update, updates: int):
 
 def measure(name: str, members: int, data: Transitions, updates: int, repeats: int) -> dict[str, float]:
     """Fastest ms per update of the reference agent and of groups of 1 and ``members``."""
-    config = PRESETS[name].make_config()
-    shift, scale = observation_normalisation(default_scenario())
+    scenario = default_scenario()
+    config = resolve_support(PRESETS[name].make_config(), scenario.reward,
+                             builtin_rewards().bounds(scenario.reward.kind))  # C51's support from the reward
+    shift, scale = observation_normalisation(scenario)
     obs_dim, n_actions = data.obs.shape[1], 3
     agent = DQNAgent(obs_dim, n_actions, config, seed=0, total_steps=100_000, obs_shift=shift, obs_scale=scale)
     agent.observe(data)

@@ -96,3 +96,41 @@ def test_state_dict_round_trip():
     other.load_state_dict(tree.state_dict())
     np.testing.assert_array_equal(other.sums, tree.sums)
     np.testing.assert_array_equal(other.mins, tree.mins)
+
+
+def _levelwise_reference(capacity: int, batches) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The sum-tree as numpy builds it level by level (the implementation before the compiled
+    loops): each batch's leaves set (last duplicate wins), then each level of parents
+    recomputed from its children; plus the prefix-sum leaves of each batch's query values."""
+    size = 1 << (capacity - 1).bit_length()
+    depth = size.bit_length() - 1
+    sums, found = np.zeros(2 * size), []
+    for idx, pri, values in batches:
+        idx, last = np.unique(idx[::-1], return_index=True)
+        nodes = idx + size
+        sums[nodes] = pri[::-1][last]
+        for _ in range(depth):
+            nodes = np.unique(nodes >> 1)
+            sums[nodes] = sums[2 * nodes] + sums[2 * nodes + 1]
+        v, node = values * sums[1], np.ones(len(values), np.int64)
+        for _ in range(depth):
+            left_sum = sums[2 * node]
+            right = (v >= left_sum) & (sums[2 * node + 1] > 0)
+            v = v - left_sum * right
+            node = 2 * node + right
+        found.append(node - size)
+    return sums, found
+
+
+@pytest.mark.parametrize("capacity", [1, 2, 37, 100_000])
+def test_compiled_updates_and_searches_are_bit_identical_to_the_levelwise_numpy_tree(capacity):
+    """The same float64 operation builds each node either way, so PER's sampling (and every
+    training that uses it) does not change with the implementation."""
+    rng = np.random.default_rng(3)
+    batches = [(rng.integers(0, capacity, 128), rng.random(128) ** 4 * 50, rng.random(128)) for _ in range(40)]
+    expected_sums, expected_found = _levelwise_reference(capacity, batches)
+    tree = SumTree(capacity)
+    for (idx, pri, values), expected in zip(batches, expected_found, strict=True):
+        tree.update(idx, pri)
+        np.testing.assert_array_equal(tree.find_prefix_sum(values * tree.total), expected)
+    np.testing.assert_array_equal(tree.sums, expected_sums)

@@ -3,15 +3,55 @@
 Both trees are arrays of length 2·C, C a power of two: node 1 is the root, node i has
 children 2i and 2i+1, and leaf j lives at C + j. Every internal node holds the sum
 (resp. the minimum) of its children, so the root is the total priority Σ_j p_j (resp.
-p_min) and a prefix-sum search descends log2(C) levels. Updates and searches are
-vectorised over a batch: the Python loop runs over the levels of the tree, never over
-samples. Unused leaves hold 0 in the sum-tree and +∞ in the min-tree.
+p_min) and a prefix-sum search descends log2(C) levels. Updates and searches of a batch
+are compiled loops (numba, cached on disk): a batch of 128 on a tree of 2^17 leaves takes a
+few microseconds instead of the ~0.25 ms of numpy calls level by level, about a sixth of a
+PER update. Each node is computed with the same float64 operation either way (a parent is
+the sum of its two children, recomputed; the descent subtracts the left sum), so the
+results are bit-identical. Unused leaves hold 0 in the sum-tree and +∞ in the min-tree.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
+
+
+@numba.njit(cache=True)
+def _update(sums: np.ndarray, mins: np.ndarray, nodes: np.ndarray, priorities: np.ndarray) -> None:
+    """Set leaf ``nodes[i]`` (a tree position) to ``priorities[i]`` in order, refreshing its
+    ancestors after each; a later entry for the same leaf wins. A parent is recomputed from
+    its children, so its final value is the sum (minimum) of its children's final values."""
+    for i in range(nodes.shape[0]):
+        node = nodes[i]
+        sums[node] = priorities[i]
+        mins[node] = priorities[i]
+        node >>= 1
+        while node >= 1:
+            left = 2 * node
+            sums[node] = sums[left] + sums[left + 1]
+            mins[node] = min(mins[left], mins[left + 1])
+            node >>= 1
+
+
+@numba.njit(cache=True)
+def _find_prefix_sum(sums: np.ndarray, values: np.ndarray, depth: int, leaves: int) -> np.ndarray:
+    """The leaf of each value's prefix sum (see :meth:`SumTree.find_prefix_sum`)."""
+    out = np.empty(values.shape[0], np.int64)
+    for i in range(values.shape[0]):
+        value = values[i]
+        node = 1
+        for _ in range(depth):
+            left = 2 * node
+            left_sum = sums[left]
+            if value >= left_sum and sums[left + 1] > 0:
+                value -= left_sum
+                node = left + 1
+            else:
+                node = left
+        out[i] = node - leaves
+    return out
 
 
 class SumTree:
@@ -48,30 +88,17 @@ class SumTree:
         """Set leaves ``indices`` to ``priorities`` and refresh their ancestors.
 
         Parents are recomputed from their children (not incremented), so repeated indices
-        in one batch are safe: the last priority given for a leaf wins, and a parent
-        reached twice is written twice with the same value.
+        in one batch are safe: the last priority given for a leaf wins.
         """
-        indices = np.asarray(indices, np.int64)
-        priorities = np.asarray(priorities, np.float64)
+        indices = np.ascontiguousarray(indices, np.int64).reshape(-1)
+        priorities = np.ascontiguousarray(priorities, np.float64).reshape(-1)
         if indices.size == 0:
             return
         if np.any(priorities < 0) or not np.all(np.isfinite(priorities)):
             raise ValueError("priorities must be finite and non-negative")
         if np.any((indices < 0) | (indices >= self.capacity)):
             raise IndexError("leaf index out of range")
-        # keep the last occurrence of each index (fancy assignment order is unspecified)
-        indices, last = np.unique(indices[::-1], return_index=True)
-        priorities = priorities[::-1][last]
-        nodes = indices + self.tree_capacity
-        sums, mins = self.sums, self.mins
-        sums[nodes] = priorities
-        mins[nodes] = priorities
-        for _ in range(self.depth):
-            nodes = nodes >> 1
-            left = 2 * nodes
-            right = left + 1
-            sums[nodes] = sums.take(left) + sums.take(right)
-            mins[nodes] = np.minimum(mins.take(left), mins.take(right))
+        _update(self.sums, self.mins, indices + self.tree_capacity, priorities)
 
     def find_prefix_sum(self, values: np.ndarray) -> np.ndarray:
         """For each value v in [0, total), the leaf j with Σ_{i<j} p_i ≤ v < Σ_{i≤j} p_i.
@@ -79,16 +106,9 @@ class SumTree:
         The descent goes right when v ≥ (left child's sum) and the right subtree has
         mass, so a rounding error can never land on an empty leaf.
         """
-        values = np.array(values, np.float64)  # copy: modified during the descent
-        nodes = np.ones(values.shape, np.int64)
-        sums = self.sums
-        for _ in range(self.depth):
-            left = 2 * nodes
-            left_sum = sums.take(left)
-            go_right = (values >= left_sum) & (sums.take(left + 1) > 0)
-            values -= left_sum * go_right
-            nodes = left + go_right
-        return nodes - self.tree_capacity
+        values = np.asarray(values, np.float64)
+        leaves = _find_prefix_sum(self.sums, np.ascontiguousarray(values).reshape(-1), self.depth, self.tree_capacity)
+        return leaves.reshape(values.shape)
 
     def state_dict(self) -> dict:
         return {
