@@ -107,3 +107,22 @@ def test_pending_state_round_trip():
     assert rows(acc.push(*args)) == rows(other.push(*args))
     with pytest.raises(ValueError):
         NStepAccumulator(3, 3, 0.5, 1).load_state_dict(acc.state_dict())
+
+
+@pytest.mark.parametrize("n_envs", [1, 4])
+def test_the_one_step_fast_path_equals_the_general_accumulator(n_envs):
+    """n = 1 takes a shortcut; its transitions (values, dtypes, order) and its state are
+    those of the general n-step code run with n = 1."""
+    rng = np.random.default_rng(7)
+    fast = NStepAccumulator(n_envs, 1, 0.99, 3)
+    general = NStepAccumulator(n_envs, 1, 0.99, 3)
+    for _ in range(200):
+        step = (rng.normal(size=(n_envs, 3)).astype(np.float32), rng.integers(0, 3, n_envs),
+                rng.normal(size=n_envs), rng.normal(size=(n_envs, 3)).astype(np.float32),
+                rng.random(n_envs) < 0.1, rng.random(n_envs) < 0.1)
+        a, b = fast.push(*step), general._push_n_step(*step)
+        for name in ("obs", "action", "reward", "next_obs", "discount"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.dtype == y.dtype and np.array_equal(x, y), name
+        for name, value in fast.state_dict().items():
+            assert np.array_equal(np.asarray(value), np.asarray(general.state_dict()[name])), name

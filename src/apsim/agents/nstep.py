@@ -56,6 +56,12 @@ class NStepAccumulator:
         ``next_obs`` must be the true next observation of each env: for an env whose
         episode ended, the final observation (not the first one of the next episode).
         """
+        if self.n == 1:
+            return self._push_one_step(obs, action, reward, next_obs, terminated, truncated)
+        return self._push_n_step(obs, action, reward, next_obs, terminated, truncated)
+
+    def _push_n_step(self, obs, action, reward, next_obs, terminated, truncated) -> Transitions:
+        """``push`` for any n (the shortcut of :meth:`_push_one_step` aside)."""
         envs = np.arange(self.n_envs)
         slot = self.count
         self.obs[envs, slot] = obs
@@ -104,6 +110,27 @@ class NStepAccumulator:
             return parts[0]
         fields = ("obs", "action", "reward", "next_obs", "discount")
         return Transitions(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
+
+    def _push_one_step(self, obs, action, reward, next_obs, terminated, truncated) -> Transitions:
+        """``push`` for n = 1 without the bookkeeping of longer returns: every env emits its
+        step, with discount γ, or 0 after a termination (γ^1·(1 − terminated)), in the order
+        of the general path (envs still running, then envs whose episode ended) and with its
+        values and dtypes (a test compares the two)."""
+        obs = np.asarray(obs, np.float32).reshape(self.n_envs, self.obs_dim)
+        action = np.asarray(action, np.int64).reshape(self.n_envs)
+        reward = np.asarray(reward, np.float64).reshape(self.n_envs)
+        terminated = np.asarray(terminated, bool).reshape(self.n_envs)
+        self.obs[:, 0] = obs  # the one slot, as the general path leaves it (checkpoints)
+        self.action[:, 0] = action
+        self.reward[:, 0] = reward
+        discount = np.where(terminated, 0.0, self._powers[1]).astype(np.float32)
+        next_obs = np.asarray(next_obs, np.float32).reshape(self.n_envs, self.obs_dim)
+        if self.n_envs > 1:
+            done = terminated | np.asarray(truncated, bool).reshape(self.n_envs)
+            order = np.concatenate([np.flatnonzero(~done), np.flatnonzero(done)])
+            obs, action, reward, next_obs, discount = obs[order], action[order], reward[order], next_obs[order], discount[order]
+        return Transitions(obs=obs.copy(), action=action.copy(), reward=reward.astype(np.float32),
+                           next_obs=next_obs.copy(), discount=discount)
 
     @property
     def pending(self) -> int:
