@@ -31,7 +31,7 @@ from typing import Any
 
 from apsim.artifacts.io import atomic_write
 from apsim.errors import InputError
-from apsim.experiments.runner import Job, JobOutcome, job_directories, run_job, storage_path
+from apsim.experiments.runner import Job, JobOutcome, drain_progress, job_directories, run_job, storage_path
 from apsim.plugins import AUTOLOAD_ENV
 from apsim.runs.rundir import RunDir
 
@@ -177,13 +177,13 @@ def run_in_ray(planned: list[Job], scenario_data: dict, experiment_data: dict, *
                 running[task.remote(planned[i], scenario_data, experiment_data, i, files, queue, autoload,
                                     versions)] = i
             done, _ = ray.wait(list(running), num_returns=1, timeout=PROGRESS_SECONDS)
-            _drain(queue, display)
+            drain_progress(queue, display)
             for ref in done:
                 i = running.pop(ref)
                 outcomes[i] = _collect(ray, ref, planned[i])
                 if display is not None:
                     display.finish(i, outcomes[i])
-        _drain(queue, display)
+        drain_progress(queue, display)
         return [outcomes[i] for i in range(len(planned))]
     finally:
         if started_here:
@@ -200,12 +200,3 @@ def _collect(ray: Any, ref: Any, job: Job) -> JobOutcome:
     write_files(writes, files)
     return outcome
 
-
-def _drain(queue: Any, display: Any) -> None:
-    while True:
-        try:
-            index, steps = queue.get_nowait()
-        except Exception:
-            return
-        if display is not None:
-            display.update(index, steps)

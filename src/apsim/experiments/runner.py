@@ -473,7 +473,7 @@ def _run_in_pool(planned: list[Job], scenario_data: dict, experiment_data: dict,
         pending = set(futures)
         while pending:
             done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            _drain(queue, display)
+            drain_progress(queue, display)
             for future in done:
                 i = futures[future]
                 try:
@@ -482,12 +482,14 @@ def _run_in_pool(planned: list[Job], scenario_data: dict, experiment_data: dict,
                     results[i] = JobOutcome(planned[i], False, f"worker failed: {type(err).__name__}: {err}")
                 if display is not None:
                     display.finish(i, results[i])
-        _drain(queue, display)
+        drain_progress(queue, display)
     queue.close()
     return [results[i] for i in range(len(planned))]
 
 
-def _drain(queue: Any, display: Any) -> None:
+def drain_progress(queue: Any, display: Any) -> None:
+    """Pass every ``(index, steps)`` waiting in ``queue`` (a multiprocessing or Ray queue) to
+    ``display.update``, without blocking."""
     while True:
         try:
             index, steps = queue.get_nowait()
