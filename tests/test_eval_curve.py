@@ -222,13 +222,6 @@ def test_a_dqn_seed_with_companions_equals_the_seed_alone(reference, tmp_path):
     assert (reference[1] / RunDir.CONFIG).read_bytes() == (alone / RunDir.CONFIG).read_bytes()
 
 
-def test_a_rainbow_seed_with_companions_equals_the_seed_alone(tmp_path):
-    group = train(tmp_path / "group", "rainbow", steps=400)
-    [alone] = train(tmp_path / "alone", "rainbow", seeds=[1], steps=400)
-    assert [int(r["step"]) for r in curve_rows(alone)] == [200] * EPISODES + [400] * EPISODES
-    assert_same_run(group[1], alone)
-
-
 @pytest.mark.parametrize("checkpoint_every", [200, 300])
 def test_an_interrupted_group_resumes_to_the_uninterrupted_evaluation_curve(reference, tmp_path, checkpoint_every):
     """Interrupted at step 450: from the checkpoint at 400 (which holds the evaluations at 200

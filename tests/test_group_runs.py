@@ -29,13 +29,16 @@ def same_weights(a, b) -> bool:
 
 @pytest.mark.parametrize("name", ["dqn", "rainbow"])
 def test_a_seed_trained_with_companions_equals_the_seed_alone(tmp_path, name):
-    code, out, err = run_apsim("train", "--algo", name, "--seeds", "0,1,2", "--steps", STEPS, "--out", tmp_path / "g")
+    every = ("--eval-every", STEPS // 2)  # the evaluation curve too: 5 greedy episodes at 150 and 300 steps
+    code, out, err = run_apsim("train", "--algo", name, "--seeds", "0,1,2", "--steps", STEPS, *every, "--out", tmp_path / "g")
     assert code == 0, err
     assert out.split() == [(tmp_path / "g" / f"{name}-seed{k}").as_posix() for k in (0, 1, 2)]
-    code, _, err = run_apsim("train", "--algo", name, "--seed", "1", "--steps", STEPS, "--out", tmp_path / "alone")
+    code, _, err = run_apsim("train", "--algo", name, "--seed", "1", "--steps", STEPS, *every, "--out", tmp_path / "alone")
     assert code == 0, err
     member = tmp_path / "g" / f"{name}-seed1"
     assert sorted(p.name for p in member.iterdir()) == RUN_FILES  # exactly a single run's directory
+    steps = [int(row["step"]) for row in read_rows(tmp_path / "alone" / "eval_curve.csv")]
+    assert steps == [STEPS // 2] * 5 + [STEPS] * 5
     for file in ("learning_curve.csv", "eval_curve.csv"):
         assert (member / file).read_bytes() == (tmp_path / "alone" / file).read_bytes(), file
     assert (member / "config.json").read_bytes() == (tmp_path / "alone" / "config.json").read_bytes()
