@@ -133,6 +133,14 @@ def test_closed_form_satisfies_the_fixed_point_equations():
 COMBINATIONS = list(itertools.product([False, True], [1, 3], [False, True], [False, True]))
 
 
+def in_default_suite(combo) -> bool:
+    """The half of the 2^4 grid with an even number of switches on (double, n = 3, C51,
+    PER): every pair of switches still meets in all four settings, in half the time; the
+    other half runs with ``-m slow``."""
+    double, n_step, distributional, prioritized = combo
+    return (double + (n_step == 3) + distributional + prioritized) % 2 == 0
+
+
 def combination_id(combo) -> str:
     double, n_step, distributional, prioritized = combo
     return "-".join(
@@ -146,7 +154,8 @@ def one_thread():
     configure_torch(1)
 
 
-@pytest.mark.parametrize("combo", COMBINATIONS, ids=[combination_id(c) for c in COMBINATIONS])
+@pytest.mark.parametrize("combo", [pytest.param(c, id=combination_id(c), marks=() if in_default_suite(c) else pytest.mark.slow)
+                                   for c in COMBINATIONS])
 def test_learned_values_match_the_closed_form(combo):
     double, n_step, distributional, prioritized = combo
     config = DQNFamilyConfig(
