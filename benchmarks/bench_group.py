@@ -5,6 +5,12 @@ stacked ``GroupLearner`` with K = 1 and K = K_max members (default 3), with SPEC
 128; for the group also the cost per member, each as a ratio to the reference (the last
 column is the cost of K seeds trained together relative to K separate runs).
 
+The last two columns are the floor of the K-member update: the matrix products alone
+(every ``bmm``/``baddbmm`` one update of the group makes, captured with their shapes and
+strides and replayed on their own, each still paying PyTorch's per-call cost), in ms and as
+a share of the whole update. What is not in them is elementwise work, reductions, the C51
+projection, noise, Adam, sampling and PyTorch's per-operation overhead.
+
 All learners sample from buffers filled with the same transitions of the real environment
 (random actions). Each configuration is timed ``--repeats`` times, interleaved with the
 others, and the fastest repeat is reported, so that other jobs on the machine disturb the
@@ -17,9 +23,12 @@ comparison as little as possible. One torch thread.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import time
 
 import numpy as np
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from apsim.agents.algorithm import observation_normalisation
 from apsim.agents.distributional import resolve_support
@@ -70,6 +79,48 @@ def timer(update, updates: int):
     return run
 
 
+_PRODUCTS = (torch.ops.aten.bmm.default, torch.ops.aten.baddbmm.default,
+             torch.ops.aten.mm.default, torch.ops.aten.addmm.default)
+
+
+class _CaptureProducts(TorchDispatchMode):
+    """Records (op, [(shape, stride) or value per argument]) of every matrix product."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[tuple] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func in _PRODUCTS:
+            self.calls.append((func, [(a.shape, a.stride()) if isinstance(a, torch.Tensor) else a for a in args]))
+        return func(*args, **(kwargs or {}))
+
+
+def products_of(update: Callable[[], None]) -> Callable[[], None]:
+    """A function that runs the matrix products of one ``update()`` on fresh tensors of the
+    same shapes and strides (transposed views stay transposed)."""
+    capture = _CaptureProducts()
+    with capture:
+        update()
+    replay = []
+    for func, specs in capture.calls:
+        args = []
+        for spec in specs:
+            if isinstance(spec, tuple) and isinstance(spec[0], torch.Size):
+                shape, stride = spec
+                storage = sum((n - 1) * st for n, st in zip(shape, stride, strict=True)) + 1
+                args.append(torch.randn(storage).as_strided(shape, stride))
+            else:
+                args.append(spec)
+        replay.append((func, args))
+
+    def run() -> None:
+        for func, args in replay:
+            func(*args)
+
+    return run
+
+
 def measure(name: str, members: int, data: Transitions, updates: int, repeats: int) -> dict[str, float]:
     """Fastest ms per update of the reference agent and of groups of 1 and ``members``."""
     scenario = default_scenario()
@@ -85,6 +136,8 @@ def measure(name: str, members: int, data: Transitions, updates: int, repeats: i
         for member in range(k):
             group.observe(member, data)
         runs[f"K={k}"] = timer(group.update, updates)
+        if k == members:
+            runs["products"] = timer(products_of(group.update), updates)
     for run in runs.values():  # warm up
         run()
     best = {key: float("inf") for key in runs}
@@ -106,12 +159,14 @@ def main() -> None:
     data = collect(args.transitions)
     K = args.members
     print(f"ms per update, batch 128, 1 torch thread, fastest of {args.repeats} × {args.updates} updates\n")
-    print(f"{'preset':<13} {'agent':>7} {'K=1':>7} {'÷agent':>7} {f'K={K}':>7} {'/member':>8} {'÷agent':>7}")
+    print(f"{'preset':<13} {'agent':>7} {'K=1':>7} {'÷agent':>7} {f'K={K}':>7} {'/member':>8} {'÷agent':>7}"
+          f" {'products':>9} {'share':>6}")
     for name in args.presets:
         ms = measure(name, K, data, args.updates, args.repeats)
-        agent, one, many = ms["agent"], ms["K=1"], ms[f"K={K}"]
+        agent, one, many, products = ms["agent"], ms["K=1"], ms[f"K={K}"], ms["products"]
         print(
             f"{name:<13} {agent:7.2f} {one:7.2f} {one / agent:7.2f} {many:7.2f} {many / K:8.2f} {many / K / agent:7.2f}"
+            f" {products:9.2f} {products / many:6.0%}"
         )
 
 

@@ -6,6 +6,7 @@ checkpoints round-trip numpy state as tensors and load with ``weights_only=True`
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import pickle
@@ -15,7 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
+from apsim.artifacts import io as artifacts_io
 from apsim.artifacts.checkpoint import load_checkpoint, save_checkpoint, to_safe_tree
 from apsim.artifacts.io import atomic_write, read_csv, write_columns_csv, write_csv, write_json, write_text
 from apsim.errors import InputError
@@ -130,6 +134,212 @@ def test_write_columns_csv(tmp_path):
         tmp_path / "bg.csv", {"minute": np.arange(3), "bg": np.array([100.0, 101.5, 99.25])}, {"minute": "%d", "bg": "%.2f"}
     )
     assert target.read_text() == "minute,bg\n0,100.00\n1,101.50\n2,99.25\n"
+
+
+# --------------------------------------------------------------------------- write_columns_csv bytes
+#
+# The fast writer must give exactly the bytes of formatting every cell with ``fmt % v`` (``str(v)``
+# for text) and joining with "," and "\n". The reference below does just that, cell by cell.
+
+FIXED_FORMATS = [f"%.{d}f" for d in range(7)]
+
+
+def reference_csv(columns, formats) -> bytes:
+    names = list(columns)
+    lines = [",".join(names)]
+    for i in range(len(columns[names[0]])):
+        cells = []
+        for name in names:
+            value = columns[name][i]
+            cells.append(str(value) if formats[name] == "%s" else formats[name] % float(value))
+        lines.append(",".join(cells))
+    return ("\n".join(lines) + "\n").encode("utf-8")
+
+
+def written(tmp_path, columns, formats) -> bytes:
+    return write_columns_csv(tmp_path / "columns.csv", columns, formats).read_bytes()
+
+
+def assert_as_printf(tmp_path, columns, formats):
+    assert written(tmp_path, columns, formats) == reference_csv(columns, formats)
+
+
+def one_column_per_format(values, formats):
+    columns = {f"c{k}": np.asarray(values, dtype=np.float64) for k in range(len(formats))}
+    return columns, {f"c{k}": fmt for k, fmt in enumerate(formats)}
+
+
+def test_columns_csv_random_floats_of_many_magnitudes(tmp_path):
+    rng = np.random.default_rng(1)
+    n = 40_000  # several chunks of rows
+    values = rng.choice([-1.0, 1.0], n) * 10.0 ** rng.uniform(-6, 6, n)
+    assert_as_printf(tmp_path, *one_column_per_format(values, [*FIXED_FORMATS, "%d"]))
+
+
+def test_columns_csv_half_way_decimals_round_like_printf(tmp_path):
+    halves = [0.5, 1.5, 2.5, 3.5, 0.125, 0.375, 0.625, 2.675, 1.005, 1.00005, 0.00005, 1.2345, 1.2355,
+              0.0000005, 1.0000005, 123.4565, 1234.56785, 0.45, 0.55, 99.995, 9.5, 10.5, 1e-7]
+    values = np.array(halves)
+    values = np.concatenate([values, np.nextafter(values, np.inf), np.nextafter(values, -np.inf)])
+    values = np.concatenate([values, -values])
+    assert "%.2f" % 0.125 == "0.12" and "%.0f" % 2.5 == "2"  # printf rounds exact ties to even
+    assert_as_printf(tmp_path, *one_column_per_format(values, FIXED_FORMATS))
+
+
+def test_columns_csv_signed_zeros_and_values_rounding_to_zero(tmp_path):
+    values = [-0.00001, -0.0, 0.0, -1e-300, 5e-324, -5e-324, 0.00004, -0.00005, -0.4, -0.5, 0.5, 1e-9]
+    out = written(tmp_path, *one_column_per_format(values, ["%.4f", "%.0f", "%d"])).decode()
+    assert out.splitlines()[1:3] == ["-0.0000,-0,0", "-0.0000,-0,0"]
+    assert_as_printf(tmp_path, *one_column_per_format(values, ["%.4f", "%.0f", "%d", "%.6f"]))
+
+
+def test_columns_csv_nan_and_infinities(tmp_path):
+    values = [np.nan, np.inf, -np.inf, 1.25, -np.nan, 0.0]
+    out = written(tmp_path, *one_column_per_format(values, ["%.4f", "%.0f"])).decode()
+    assert out.splitlines()[1:4] == ["nan,nan", "inf,inf", "-inf,-inf"]
+    assert_as_printf(tmp_path, *one_column_per_format(values, ["%.4f", "%.0f", "%.2f"]))
+
+
+@pytest.mark.parametrize(("value", "error"), [(np.nan, ValueError), (np.inf, OverflowError), (-np.inf, OverflowError)])
+def test_columns_csv_percent_d_of_nan_or_infinity_raises_like_printf(tmp_path, value, error):
+    with pytest.raises(error):
+        write_columns_csv(tmp_path / "x.csv", {"x": np.array([1.0, value, 2.0])}, {"x": "%d"})
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_columns_csv_large_values(tmp_path):
+    values = [1e15, 2.0**53, -(2.0**53), 1e300, -1e300, 2.0**40, 2.0**40 - 1, 2.0**50, 2.0**50 - 1, 2.0**62,
+              1.7976931348623157e308, 123456789012.345678, 99999999.99995, 9999.99995, 1e7, 1e8 + 0.5]
+    assert_as_printf(tmp_path, *one_column_per_format(values, [*FIXED_FORMATS, "%d"]))
+
+
+def test_columns_csv_integers(tmp_path):
+    ints = np.arange(-20_000, 20_000)
+    columns = {"int": ints, "float": ints.astype(np.float64), "tenths": ints / 10.0,
+               "big": ints * 123_456_789_013, "zero": np.zeros(ints.size, dtype=np.int64)}
+    formats = {"int": "%d", "float": "%d", "tenths": "%d", "big": "%d", "zero": "%d"}
+    assert_as_printf(tmp_path, columns, formats)
+    assert "%d" % -0.5 == "0" and "%d" % -3.7 == "-3"
+
+
+def test_columns_csv_few_and_all_distinct_values(tmp_path):
+    rng = np.random.default_rng(2)
+    n = 20_000
+    bolus = np.zeros(n)
+    bolus[rng.choice(n, 40, replace=False)] = 5000.0
+    columns = {"basal": np.full(n, 13.3), "bolus": bolus, "two": np.tile([0.25, -7.125], n // 2),
+               "distinct": rng.uniform(-500, 500, n), "steps": np.repeat(np.arange(20) * 0.1, n // 20)}
+    formats = {"basal": "%.4f", "bolus": "%.2f", "two": "%.2f", "distinct": "%.3f", "steps": "%.1f"}
+    assert_as_printf(tmp_path, columns, formats)
+
+
+def test_columns_csv_text_columns(tmp_path):
+    n = 5_000
+    columns = {
+        "runs": np.repeat(np.asarray(["adult#001", "child#002", "adult#001"], dtype=object), [2_000, 2_000, 1_000]),
+        "alternating": np.asarray(["a", "Zoë", "患者 7", ""] * (n // 4)),  # a numpy str array
+        "minute": np.arange(n),
+        "single": np.asarray(["only"] * n, dtype=object),
+    }
+    formats = {"runs": "%s", "alternating": "%s", "minute": "%d", "single": "%s"}
+    assert_as_printf(tmp_path, columns, formats)
+    rows = written(tmp_path, columns, formats).decode().splitlines()
+    assert rows[1] == "adult#001,a,0,only" and rows[2] == "adult#001,Zoë,1,only" and rows[4] == "adult#001,,3,only"
+
+
+def test_columns_csv_text_that_is_not_plain_strings_is_written_as_str(tmp_path):
+    columns = {"mixed": np.asarray(["a", 1, 2.5, None, np.str_("b")], dtype=object), "x": np.arange(5)}
+    assert written(tmp_path, columns, {"mixed": "%s", "x": "%d"}) == b"mixed,x\na,0\n1,1\n2.5,2\nNone,3\nb,4\n"
+
+
+@pytest.mark.parametrize("bad", ["a,b", 'say "hi"', "line\nbreak", "carriage\rreturn"])
+def test_columns_csv_refuses_text_needing_quotes(tmp_path, bad):
+    names = np.asarray(["fine"] * 10 + [bad] + ["fine"] * 10, dtype=object)
+    with pytest.raises(ValueError, match="holds a comma, quote or line break"):
+        write_columns_csv(tmp_path / "x.csv", {"m": np.arange(21), "patient": names}, {"m": "%d", "patient": "%s"})
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_columns_csv_refuses_columns_of_different_lengths(tmp_path):
+    with pytest.raises(ValueError, match="different lengths"):
+        write_columns_csv(tmp_path / "x.csv", {"a": np.arange(3), "b": np.zeros(4)}, {"a": "%d", "b": "%.2f"})
+
+
+def test_columns_csv_with_no_rows_is_the_header(tmp_path):
+    columns = {"episode": np.zeros(0), "bg": np.zeros(0), "patient": np.asarray([], dtype=object)}
+    assert written(tmp_path, columns, {"episode": "%d", "bg": "%.4f", "patient": "%s"}) == b"episode,bg,patient\n"
+
+
+def test_columns_csv_other_formats(tmp_path):
+    rng = np.random.default_rng(3)
+    values = np.concatenate([rng.normal(0, 100, 3_000), [0.0, -0.0, 0.125, 2.5]])
+    assert_as_printf(tmp_path, *one_column_per_format(values, ["%g", "%.8f", "%5.1f", "%e", "%i", "%.3e", "%+.2f"]))
+    values = np.concatenate([values, [np.nan, np.inf, -np.inf]])
+    assert_as_printf(tmp_path, *one_column_per_format(values, ["%g", "%.8f", "%5.1f", "%e"]))
+
+
+def test_columns_csv_rows_written_by_python_land_in_place(tmp_path):
+    rng = np.random.default_rng(4)
+    n = 50_000
+    bg = np.round(rng.uniform(40, 400, n), 3)  # 3 decimals: printed with 2, many are exact ties or near
+    bg[rng.choice(n, 200, replace=False)] = rng.choice([0.125, -0.375, 2.5, np.nan, np.inf, 1e17], 200)
+    columns = {"episode": np.repeat(np.arange(n // 100), 100), "bg": bg, "cgm": bg * 1.0001,
+               "patient": np.repeat(np.asarray(["p1", "patient-two"], dtype=object), n // 2)}
+    assert_as_printf(tmp_path, columns, {"episode": "%d", "bg": "%.2f", "cgm": "%.0f", "patient": "%s"})
+
+
+def bg_like_columns(episodes: int, rng):
+    n = episodes * 2160
+    bolus, carbs = np.zeros(n), np.zeros(n)
+    bolus[rng.choice(n, 3 * episodes, replace=False)] = 5000.0
+    carbs[rng.choice(n, 3 * episodes, replace=False)] = rng.choice([20.0, 45.5, 60.0, 12.25], 3 * episodes)
+    columns = {"episode": np.repeat(np.arange(episodes), 2160), "minute": np.tile(np.arange(2160), episodes),
+               "bg_mgdl": rng.uniform(40, 400, n), "basal_mU_min": np.full(n, 13.3), "bolus_mU": bolus,
+               "carbs_g": carbs, "cgm_mgdl": rng.uniform(40, 400, n), "guarded": np.zeros(n),
+               "patient": np.repeat(np.asarray(["adult#001"], dtype=object), n)}
+    formats = {"episode": "%d", "minute": "%d", "bg_mgdl": "%.4f", "basal_mU_min": "%.4f", "bolus_mU": "%.2f",
+               "carbs_g": "%.3f", "cgm_mgdl": "%.4f", "guarded": "%d", "patient": "%s"}
+    return columns, formats
+
+
+def test_columns_csv_bg_workload_takes_the_fast_path(tmp_path, monkeypatch):
+    columns, formats = bg_like_columns(10, np.random.default_rng(5))
+    expected = reference_csv(columns, formats)
+
+    def no_plain_path(*args):
+        raise AssertionError("the bg.csv columns took the cell-by-cell path")
+
+    monkeypatch.setattr(artifacts_io, "plain_csv_text", no_plain_path)
+    assert written(tmp_path, columns, formats) == expected
+
+
+def test_columns_csv_matches_numpy_savetxt(tmp_path):
+    columns, formats = bg_like_columns(2, np.random.default_rng(6))
+    del columns["patient"], formats["patient"]
+    buffer = io.BytesIO()
+    np.savetxt(buffer, np.column_stack(list(columns.values())), fmt=list(formats.values()), delimiter=",",
+               header=",".join(columns), comments="")
+    assert written(tmp_path, columns, formats) == buffer.getvalue()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    values=st.lists(st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True), min_size=1, max_size=30),
+    fmt=st.sampled_from([*FIXED_FORMATS, "%d"]),
+    scale=st.sampled_from([1.0, 1e-4, 1e4, 1e12]),
+)
+def test_columns_csv_any_floats_as_printf(tmp_path, values, fmt, scale):
+    with np.errstate(over="ignore"):
+        x = np.asarray(values) * scale
+    columns = {"x": x, "name": np.asarray(["n"] * len(values), dtype=object)}
+    formats = {"x": fmt, "name": "%s"}
+    try:
+        expected = reference_csv(columns, formats)
+    except (ValueError, OverflowError) as error:  # "%d" of NaN or infinity
+        with pytest.raises(type(error)):
+            written(tmp_path, columns, formats)
+    else:
+        assert written(tmp_path, columns, formats) == expected
 
 
 # --------------------------------------------------------------------------- checkpoints

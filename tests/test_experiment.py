@@ -27,7 +27,7 @@ import apsim.runs.train as training_run
 from apsim.cli import build_app
 from apsim.errors import InputError
 from apsim.experiments import load_experiment
-from apsim.experiments.runner import plan_jobs, run_experiment
+from apsim.experiments.runner import longest_first, plan_jobs, run_experiment
 from apsim.plugins import collect_algorithms, hookimpl, make_plugin_manager
 from helpers import read_rows, run_apsim
 
@@ -195,6 +195,22 @@ def test_bad_algorithms_and_overrides_are_input_errors_of_plan_jobs(tmp_path):
     assert "• overrides.per_algo.ddqn.gamma: Input should be less than or equal to 1 (for ddqn)" in problems
     assert any(p.startswith("• algorithms: unknown algorithm 'nope'") for p in problems)
     assert len(problems) == 4
+
+
+def test_jobs_start_longest_first(tmp_path):
+    """Experiment 1's jobs are submitted by decreasing estimated work (rainbow first, dqn
+    last of the presets, the baseline, which trains nothing, at the end); the outcomes and
+    the record keep plan order."""
+    path = write_experiment(tmp_path, algorithms=["basal", *PRESETS], seeds=[0, 1, 2])
+    experiment, scenario = load_experiment(path)
+    registry = collect_algorithms(make_plugin_manager(autoload=False))
+    planned = plan_jobs(experiment, scenario, registry, tmp_path / "out")
+    assert [job.algo for job in planned] == ["basal", *PRESETS]
+    order = [planned[i].algo for i in longest_first(planned)]
+    assert order[0] == "rainbow" and order[-2:] == ["dqn", "basal"]
+    assert order.index("noisy") < order.index("per") < order.index("dueling") < order.index("ddqn")
+    by_algo = {job.algo: job.cost for job in planned}
+    assert by_algo["basal"] == 0 and by_algo["dqn"] == 3 * experiment.steps
 
 
 def test_missing_experiment_file_exits_2(tmp_path):

@@ -42,19 +42,24 @@ def test_the_module_form_works_without_importing_apsim():
 
 
 def test_the_plain_id_works_after_import_apsim():
+    """The plain id exists once apsim is imported; ``import apsim`` itself loads none of the
+    simulator, pydantic or torch (they load when an env is made), and its ``hookimpl`` is
+    the plugin package's."""
     result = fresh("""
-        import json
+        import json, sys
         import gymnasium as gym
         import apsim
+        cheap = [m for m in ("numba", "scipy", "pydantic", "torch", "apsim.envs", "apsim.plugins") if m in sys.modules]
         env = gym.make("apsim/T1D-v0", mode="eval", action_mode="rate")
         vec = gym.make_vec("apsim/T1D-v0", num_envs=2, mode="eval")
         print(json.dumps({"env": type(env.unwrapped).__name__, "vec": type(vec).__name__,
                           "vector_entry_point": gym.spec("apsim/T1D-v0").vector_entry_point,
-                          "action": type(env.action_space).__name__}))
+                          "action": type(env.action_space).__name__, "loaded_by_import_apsim": cheap,
+                          "hookimpl": apsim.hookimpl is __import__("apsim.plugins").plugins.hookimpl}))
     """)
     got = last_json(result)
     assert got == {"env": "T1DEnv", "vec": "T1DVectorEnv", "vector_entry_point": "apsim.envs.vector:T1DVectorEnv",
-                   "action": "Box"}
+                   "action": "Box", "loaded_by_import_apsim": [], "hookimpl": True}
 
 
 def test_the_plain_id_without_import_is_gymnasium_s_namespace_error():

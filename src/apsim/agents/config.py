@@ -157,6 +157,44 @@ class DQNFamilyConfig(BaseModel):
         biases = depth * width * streams + outputs + 1
         return (weights + biases) * (2 if self.noisy else 1)
 
+    def forward_macs(self, obs_dim: int, n_actions: int) -> int:
+        """Multiply-accumulates of one forward pass for one observation (noisy layers once)."""
+        width, depth = self.hidden_size, self.hidden_layers
+        outputs = n_actions * (self.atoms if self.distributional else 1)
+
+        def path(inputs: int, layers: int, out: int) -> int:  # `layers` hidden layers, then the output
+            if layers == 0:
+                return inputs * out
+            return inputs * width + (layers - 1) * width * width + width * out
+
+        if not self.dueling:
+            return path(obs_dim, depth, outputs)
+        shared = self.shared_layers
+        trunk = 0 if shared == 0 else obs_dim * width + (shared - 1) * width * width
+        first = width if shared else obs_dim
+        value = path(first, depth - shared, self.atoms if self.distributional else 1)
+        return trunk + value + path(first, depth - shared, outputs)
+
+    def relative_cost(self) -> float:
+        """Estimated cost of one env step's training relative to the ``dqn`` preset (1.0).
+
+        Only used to start an experiment's longest jobs first. The matrix products of one
+        update are (4 + double) forward passes' worth (online forward, its backward, target
+        forward, and the online net on s' for double Q); to them comes a fixed per-update
+        overhead, measured at about twice dqn's products, heavier with PER, noisy layers and
+        C51. The presets come out at 1, 1.08, 1.33, 1.5, 1.7, 2.03, 1.95 and 2.5 (dqn ...
+        rainbow in SPEC order); their updates alone measure 1, 1.11, 1.70, 1.75, 2.06, 2.74,
+        2.04 and 3.19 (``benchmarks/bench_group.py``, K = 3), and every preset's env steps
+        cost the same, which narrows the real spread. Input: the study's 34 observation
+        values, 3 actions.
+        """
+        reference = DQNFamilyConfig()
+        units = reference.forward_macs(34, 3) * 4
+        products = self.forward_macs(34, 3) * (5 if self.double else 4)
+        overhead = 2.0 * units * (1 + 0.3 * self.prioritized + 0.5 * self.noisy + 0.6 * self.distributional)
+        scale = self.updates_per_step * self.batch_size / reference.batch_size
+        return scale * (products + overhead) / (3.0 * units)
+
     def learner_memory(self, obs_dim: int, n_actions: int) -> int:
         """Bytes a learner holds: the replay buffer (s, a, R, s', d, and PER's trees), the
         online and target networks, their gradients and Adam's two moments (float32)."""

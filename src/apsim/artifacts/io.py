@@ -17,6 +17,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from apsim.artifacts.columns import csv_body, plain_csv_text
+
 
 def _file_mode() -> int:
     """The permissions a plain ``open()`` would give a new file under the current umask."""
@@ -92,40 +94,29 @@ def write_columns_csv(path: Path, columns: dict[str, np.ndarray], formats: dict[
 
     ``formats`` gives a printf format per numeric column, e.g. ``{"minute": "%d", "bg": "%.4f"}``;
     a text column (an array of strings, e.g. patient names) has the format ``"%s"`` and is
-    written as it is, so its values must not hold commas, quotes or line breaks. A column with
-    few distinct values (minutes, a constant basal rate, mostly-zero boluses) formats each
-    distinct value once.
+    written as it is, so its values must not hold commas, quotes or line breaks.
+
+    The bytes are those of formatting every cell with ``fmt % v`` (``str(v)`` for text) and
+    joining them, but the common formats (``%d``, ``%.0f`` to ``%.6f``, ``%s``) are not
+    formatted cell by cell: in chunks of rows, numpy computes each cell as fixed-width byte
+    fields (digits by float arithmetic and a table of four-digit groups, text once per distinct
+    value), with NUL filler for a missing sign and for leading zeros, packs the fields, commas
+    and newlines into a byte matrix and drops the filler. A row with a cell this cannot get
+    exactly right (a decimal half-way case, a huge value, NaN or infinity) is written by Python;
+    any other format, and any unusual input, takes the plain cell-by-cell path.
     """
     names = list(columns)
-    cells = [_text_cells(n, columns[n]) if formats[n] == "%s" else
-             _formatted(np.asarray(columns[n], dtype=np.float64), formats[n]) for n in names]
-    lengths = {len(c) for c in cells}
-    if len(lengths) > 1:
-        raise ValueError(f"columns have different lengths: {sorted(lengths)}")
-    body = "\n".join(map(",".join, zip(*cells)))
-    text = ",".join(names) + "\n" + (body + "\n" if body else "")
-    return write_text(path, text)
+    body = csv_body(names, columns, formats)
+    if body is None:
+        return write_text(path, plain_csv_text(names, columns, formats))
+    header = (",".join(names) + "\n").encode("utf-8")
 
+    def write(handle: IO[bytes]) -> None:
+        handle.write(header)
+        for piece in body:
+            handle.write(piece)
 
-def _text_cells(name: str, values: np.ndarray) -> list[str]:
-    """The cells of a text column; a value that would need CSV quoting is a ValueError."""
-    cells = [str(v) for v in np.asarray(values).tolist()]
-    bad = next((c for c in cells if any(ch in c for ch in ',"\r\n')), None)
-    if bad is not None:
-        raise ValueError(f"column {name!r}: {bad!r} holds a comma, quote or line break")
-    return cells
-
-
-def _formatted(values: np.ndarray, fmt: str) -> list[str]:
-    """``fmt % v`` for every value, formatting each distinct value once where that pays."""
-    if values.size == 0:
-        return []
-    unique, inverse = np.unique(values, return_inverse=True)
-    negative_zero = bool(np.any((values == 0) & np.signbit(values)))  # unique() would merge -0.0 and 0.0
-    if unique.size > values.size // 2 or negative_zero:
-        return [fmt % v for v in values.tolist()]
-    text = [fmt % v for v in unique.tolist()]
-    return [text[i] for i in inverse.tolist()]
+    return atomic_write(path, write)
 
 
 def read_csv(path: Path) -> tuple[list[str], list[list[str]]]:

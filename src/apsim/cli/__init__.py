@@ -14,6 +14,18 @@ def build_app(pm):
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``apsim`` script."""
+    from apsim.artifacts import figure_process
+
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args[:1] == ["evaluate"] and not {"--help", "-h"} & set(args):
+        figure_process.start_early()  # matplotlib's import then overlaps all of the ones below
+    try:
+        _run(args)
+    finally:
+        figure_process.discard_early()
+
+
+def _run(args: list[str]) -> None:
     import typer
 
     from apsim.plugins import make_plugin_manager
@@ -23,7 +35,7 @@ def main(argv: list[str] | None = None) -> None:
     exceptions = sys.modules[typer.BadParameter.__module__]
     command = typer.main.get_command(build_app(make_plugin_manager()))
     try:
-        code = command.main(args=argv, prog_name="apsim", standalone_mode=False)
+        code = command.main(args=args, prog_name="apsim", standalone_mode=False)
     except getattr(exceptions, "NoArgsIsHelpError", ()) as err:
         print(err.ctx.get_help() if err.ctx else "", file=sys.stderr)
         code = 2

@@ -94,9 +94,12 @@ def add_commands(app: typer.Typer, ctx) -> None:
         set_: list[str] = typer.Option(None, "--set", help="Configure a baseline given by --algo: key=value (repeatable), e.g. --set horizon_min=240."),
     ) -> None:
         """Evaluate a policy greedily on fixed evaluation episodes; write CSVs and figures."""
+        from apsim.artifacts import figure_process
         from apsim.runs.evaluation import evaluate_run
 
-        with reported_errors():
+        # forked before anything else (by main(), or here, before torch is imported): it
+        # imports matplotlib while this process imports, simulates and writes the CSVs
+        with reported_errors(), figure_process.take() as figures:
             name, policy, config, s, train_seed = load_policy(ctx, algo, run, scenario, seed, parse_assignments(set_))
             if skip_bolus is not None or skip_mode is not None:
                 s = s.with_bolus_skipping(skip_bolus, skip_mode)
@@ -113,6 +116,6 @@ def add_commands(app: typer.Typer, ctx) -> None:
             summary = evaluate_run(
                 policy, name, config, s, episodes=episodes, seed=seed, out=target, overwrite=overwrite,
                 run=run, plugin_versions=plugin_versions(ctx.pm, ctx.algorithms), train_seed=train_seed, rewards=ctx.rewards,
-                guards=ctx.guards, patients=split, bg_episodes=bg_episodes,
+                guards=ctx.guards, patients=split, bg_episodes=bg_episodes, figures=figures,
             )
             print_summary(summary, as_json, time.perf_counter() - started, target)

@@ -5,6 +5,7 @@ Importing :mod:`apsim` registers the environment with gymnasium, with a
 N patients in one array computation.
 """
 
+from apsim import ENV_ID, register_env
 from apsim.envs.closed_loop import ClosedLoop
 from apsim.envs.core import EnvCore, resolve_scenario
 from apsim.envs.guards import Guard, GuardRegistry, builtin_guards, resolve_guard
@@ -12,19 +13,8 @@ from apsim.envs.rewards import RewardRegistry, builtin_rewards
 from apsim.envs.t1d import T1DEnv
 from apsim.envs.vector import T1DVectorEnv
 
-ENV_ID = "apsim/T1D-v0"
-
-
-def register() -> None:
-    """Register ``apsim/T1D-v0`` with gymnasium (idempotent)."""
-    import gymnasium as gym
-
-    if ENV_ID not in gym.registry:
-        gym.register(
-            id=ENV_ID,
-            entry_point="apsim.envs.t1d:T1DEnv",
-            vector_entry_point="apsim.envs.vector:T1DVectorEnv",
-        )
+register = register_env
+"""Register ``apsim/T1D-v0`` with gymnasium (idempotent; :func:`apsim.register_env`)."""
 
 
 __all__ = [

@@ -31,7 +31,15 @@ from typing import Any
 
 from apsim.artifacts.io import atomic_write
 from apsim.errors import InputError
-from apsim.experiments.runner import Job, JobOutcome, drain_progress, job_directories, run_job, storage_path
+from apsim.experiments.runner import (
+    Job,
+    JobOutcome,
+    drain_progress,
+    job_directories,
+    longest_first,
+    run_job,
+    storage_path,
+)
 from apsim.plugins import AUTOLOAD_ENV
 from apsim.runs.rundir import RunDir
 
@@ -166,7 +174,7 @@ def run_in_ray(planned: list[Job], scenario_data: dict, experiment_data: dict, *
         task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(run_task)
         autoload = os.environ.get(AUTOLOAD_ENV)
         limit = jobs or len(planned)
-        waiting = list(range(len(planned)))
+        waiting = longest_first(planned)
         running: dict[Any, int] = {}
         outcomes: dict[int, JobOutcome] = {}
         while waiting or running:

@@ -84,6 +84,7 @@ class Job:
     runs: tuple[Run, ...]
     arm: str | None = None
     scenario: dict[str, Any] | None = None  # the arm's scenario (None: the experiment's)
+    cost: float = 0.0  # estimated work, only to start the longest jobs first (see job_cost)
 
     @property
     def label(self) -> str:
@@ -163,7 +164,8 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
             runs = [_plan_run(experiment, arm, arm_scenario, spec, config_model, seed, out, overwrite, stale)
                     for seed in seeds]
             jobs.append(Job(algo, spec.kind == "learning", config, tuple(runs), arm,
-                            None if arm is None else arm_scenario.model_dump(mode="json")))
+                            None if arm is None else arm_scenario.model_dump(mode="json"),
+                            cost=job_cost(config_model, runs, experiment.steps)))
     if problems:
         raise InputError(*problems)
     if stale:
@@ -172,6 +174,22 @@ def plan_jobs(experiment: Experiment, scenario: Scenario, registry: AlgorithmReg
             "rerun with --overwrite to retrain them, or give another --out to keep both",
         )
     return jobs
+
+
+def job_cost(config: Any, runs: list[Run], steps: int) -> float:
+    """Estimated work of a job, in "dqn updates": the env steps of its trainings still to run
+    times the config's ``relative_cost()`` (1 without one). Only the order in which jobs
+    start depends on it (longest first, so that with ``--jobs N`` the last job to finish is
+    not a long one started late); baselines, reused trainings and evaluations count as
+    nothing."""
+    relative = getattr(config, "relative_cost", None)
+    weight = float(relative()) if callable(relative) else 1.0
+    return weight * steps * sum(1 for r in runs if r.train_dir is not None and not r.reused)
+
+
+def longest_first(planned: list[Job]) -> list[int]:
+    """Indices of ``planned`` by decreasing :attr:`Job.cost` (plan order among equals)."""
+    return sorted(range(len(planned)), key=lambda i: -planned[i].cost)
 
 
 def _plan_run(experiment: Experiment, arm: str | None, scenario: Scenario, spec, config_model, seed: int,
@@ -468,8 +486,8 @@ def _run_in_pool(planned: list[Job], scenario_data: dict, experiment_data: dict,
     results: dict[int, JobOutcome] = {}
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_init_worker,
                              initargs=(os.getpid(), queue)) as pool:
-        futures = {pool.submit(_run_in_worker, job, scenario_data, experiment_data, i): i
-                   for i, job in enumerate(planned)}
+        futures = {pool.submit(_run_in_worker, planned[i], scenario_data, experiment_data, i): i
+                   for i in longest_first(planned)}
         pending = set(futures)
         while pending:
             done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import pluggy
 
+from apsim import hookimpl  # noqa: F401  (the root's marker: ``pluggy.HookimplMarker("apsim")``)
+
 PROJECT_NAME = "apsim"
 
 hookspec = pluggy.HookspecMarker(PROJECT_NAME)
-hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
 
 
 @hookspec

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from apsim import metrics
+from apsim.artifacts.figure_process import FigureProcess
 from apsim.artifacts.io import write_columns_csv, write_csv
 from apsim.cohort.files import U_H_PER_MU_MIN
 from apsim.envs.core import EnvCore
@@ -245,34 +246,47 @@ def write_summary_csv(path: Path, summary: dict[str, object]) -> Path:
     return write_csv(path, list(summary), [list(summary.values())])
 
 
-def write_evaluation_figures(run: RunDir, result: EvaluationResult, algo: str) -> None:
-    """``test_episode.png`` (episode 0) and ``mean_bg.png``."""
-    from apsim.artifacts import plots
-
+def write_evaluation_figures(run: RunDir, result: EvaluationResult, algo: str,
+                             figures: FigureProcess | None = None) -> None:
+    """``test_episode.png`` (episode 0) and ``mean_bg.png``; queued on ``figures`` if given
+    (the caller sends and finishes it), else drawn here."""
+    drawer = FigureProcess.inline() if figures is None else figures
     t = result.trajectory
     minutes = np.arange(t["bg_mgdl"].shape[1])
     name = result.scenario.name
-    plots.plot_test_episode(
+    drawer.submit(
+        "plot_test_episode",
         run / RunDir.TEST_EPISODE_FIGURE, minutes, t["bg_mgdl"][0], t["basal_mU_min"][0], t["carbs_g"][0],
         title=f"{algo} on {name}: evaluation episode 0 (seed {result.seed})",
         cgm=t["cgm_mgdl"][0] if result.scenario.sensor.kind != "ideal" else None,
         bolus=t["bolus_mU"][0],
     )
-    plots.plot_mean_bg(
-        run / RunDir.MEAN_BG_FIGURE, minutes, t["bg_mgdl"],
+    drawer.submit(
+        "plot_mean_bg", run / RunDir.MEAN_BG_FIGURE, minutes, t["bg_mgdl"],
         title=f"{algo} on {name}: mean BG over {result.episodes} episodes",
     )
+    if figures is None:
+        drawer.finish()
 
 
 def write_evaluation(run: RunDir, result: EvaluationResult, algo: str,
-                     bg_episodes: int | None = None) -> dict[str, object]:
-    """Write every evaluation artifact but the record into ``run``; returns the summary row."""
+                     bg_episodes: int | None = None, figures: FigureProcess | None = None) -> dict[str, object]:
+    """Write every evaluation artifact but the record into ``run``; returns the summary row.
+
+    With ``figures`` (a :class:`~apsim.artifacts.figure_process.FigureProcess`), its child
+    draws the two figures while this process writes the CSVs."""
     summary = {**result.summary(algo), **population_summary(result)}
+    if figures is not None:
+        write_evaluation_figures(run, result, algo, figures)
+        figures.send()
     write_bg_csv(run / RunDir.BG, result, bg_episodes)
     write_episodes_csv(run / RunDir.EPISODES, result)
     write_patients_csv(run / RunDir.PATIENTS, result)
     write_summary_csv(run / RunDir.SUMMARY, summary)
-    write_evaluation_figures(run, result, algo)
+    if figures is None:
+        write_evaluation_figures(run, result, algo)
+    else:
+        figures.finish()
     return summary
 
 
@@ -314,9 +328,11 @@ def evaluate_run(
     guards: GuardRegistry | None = None,
     patients: str = "test",
     bg_episodes: int | None = None,
+    figures: FigureProcess | None = None,
 ) -> dict[str, object]:
     """Evaluate ``policy`` and write ``config.json``, the CSVs and the figures into ``out``
-    (``patients``, ``bg_episodes``: see :func:`evaluate_policy` and :func:`write_bg_csv`)."""
+    (``patients``, ``bg_episodes``: see :func:`evaluate_policy` and :func:`write_bg_csv`;
+    ``figures``: see :func:`write_evaluation`)."""
     if bg_episodes is not None and bg_episodes < 1:
         raise InputError("--bg-episodes: must be at least 1")
     target = RunDir(out).prepare(overwrite=overwrite)
@@ -327,6 +343,6 @@ def evaluate_run(
         (target / RunDir.CONFIG).unlink(missing_ok=True)  # no record while the files are replaced
         result = evaluate_policy(policy, scenario, episodes=episodes, seed=seed, rewards=rewards, guards=guards,
                                  patients=patients)
-        summary = write_evaluation(target, result, algo, bg_episodes)
+        summary = write_evaluation(target, result, algo, bg_episodes, figures)
         target.write_record(record)  # last: a record means every file is there
     return summary
