@@ -23,9 +23,11 @@ import time
 import numpy as np
 
 from apsim.agents.algorithm import observation_normalisation
+from apsim.agents.distributional import resolve_support
 from apsim.agents.group import GroupLearner, train_group
 from apsim.agents.loop import configure_torch
 from apsim.agents.presets import PRESETS
+from apsim.envs.rewards import builtin_rewards
 from apsim.envs.vector import T1DVectorEnv
 from apsim.episode.seeding import training_agent_seed, training_env_seed
 from apsim.scenario import default_scenario
@@ -47,13 +49,14 @@ def env_only(steps: int) -> float:
 def group_run(name: str, members: int, steps: int) -> tuple[float, float]:
     """(env steps/s per member, ms per lockstep step: every member's env step and update)."""
     scenario = default_scenario()
-    config = PRESETS[name].make_config()
+    config = resolve_support(PRESETS[name].make_config(), scenario.reward,
+                             builtin_rewards().bounds(scenario.reward.kind))  # C51's support from the reward
     shift, scale = observation_normalisation(scenario)
-    obs_dim = scenario.control.bg_history_min + scenario.control.action_history
     seeds = list(range(members))
+    envs = [T1DVectorEnv(1, scenario) for _ in seeds]
+    obs_dim = envs[0].single_observation_space.shape[0]  # the study's 34 values and the scenario's extras
     learner = GroupLearner(obs_dim, len(scenario.control.actions), config,
                            [training_agent_seed(s) for s in seeds], steps, obs_shift=shift, obs_scale=scale)
-    envs = [T1DVectorEnv(1, scenario) for _ in seeds]
     [result, *_] = train_group(learner, envs, steps, seeds=[training_env_seed(s) for s in seeds])
     return result.env_steps / result.seconds, 1000 * result.seconds / max(result.updates, 1)
 
