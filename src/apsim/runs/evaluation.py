@@ -246,47 +246,41 @@ def write_summary_csv(path: Path, summary: dict[str, object]) -> Path:
     return write_csv(path, list(summary), [list(summary.values())])
 
 
-def write_evaluation_figures(run: RunDir, result: EvaluationResult, algo: str,
-                             figures: FigureProcess | None = None) -> None:
-    """``test_episode.png`` (episode 0) and ``mean_bg.png``; queued on ``figures`` if given
-    (the caller sends and finishes it), else drawn here."""
-    drawer = FigureProcess.inline() if figures is None else figures
+def write_evaluation_figures(run: RunDir, result: EvaluationResult, algo: str, figures: FigureProcess) -> None:
+    """Queue ``test_episode.png`` (episode 0) and ``mean_bg.png`` on ``figures`` (the caller
+    sends and finishes it)."""
     t = result.trajectory
     minutes = np.arange(t["bg_mgdl"].shape[1])
     name = result.scenario.name
-    drawer.submit(
+    figures.submit(
         "plot_test_episode",
         run / RunDir.TEST_EPISODE_FIGURE, minutes, t["bg_mgdl"][0], t["basal_mU_min"][0], t["carbs_g"][0],
         title=f"{algo} on {name}: evaluation episode 0 (seed {result.seed})",
         cgm=t["cgm_mgdl"][0] if result.scenario.sensor.kind != "ideal" else None,
         bolus=t["bolus_mU"][0],
     )
-    drawer.submit(
+    figures.submit(
         "plot_mean_bg", run / RunDir.MEAN_BG_FIGURE, minutes, t["bg_mgdl"],
         title=f"{algo} on {name}: mean BG over {result.episodes} episodes",
     )
-    if figures is None:
-        drawer.finish()
 
 
 def write_evaluation(run: RunDir, result: EvaluationResult, algo: str,
                      bg_episodes: int | None = None, figures: FigureProcess | None = None) -> dict[str, object]:
     """Write every evaluation artifact but the record into ``run``; returns the summary row.
 
-    With ``figures`` (a :class:`~apsim.artifacts.figure_process.FigureProcess`), its child
-    draws the two figures while this process writes the CSVs."""
+    With ``figures`` (a forked :class:`~apsim.artifacts.figure_process.FigureProcess`), its
+    child draws the two figures while this process writes the CSVs; without, they are drawn
+    here after the CSVs."""
     summary = {**result.summary(algo), **population_summary(result)}
-    if figures is not None:
-        write_evaluation_figures(run, result, algo, figures)
-        figures.send()
+    drawer = FigureProcess.inline() if figures is None else figures
+    write_evaluation_figures(run, result, algo, drawer)
+    drawer.send()
     write_bg_csv(run / RunDir.BG, result, bg_episodes)
     write_episodes_csv(run / RunDir.EPISODES, result)
     write_patients_csv(run / RunDir.PATIENTS, result)
     write_summary_csv(run / RunDir.SUMMARY, summary)
-    if figures is None:
-        write_evaluation_figures(run, result, algo)
-    else:
-        figures.finish()
+    drawer.finish()
     return summary
 
 
