@@ -292,3 +292,34 @@ def test_the_selection_of_an_arm_leaves_both_references_out():
         return EvaluationRun(Path(algo), algo, 0.0, 0, 2000, {}, {"episode": np.arange(2)})
 
     assert [is_candidate(run(a)) for a in ("basal", "oracle", "dqn")] == [False, False, True]
+
+
+def test_figures_use_the_sensor_trace_when_the_metrics_do(tmp_path):
+    """Under ``sensor.metrics_on: cgm`` (thesis-code) the tables are computed on the
+    sensor's reading, so the AGP and mean-BG panels must be drawn from ``cgm_mgdl``, not
+    from plasma glucose; under ``plasma`` they stay on ``bg_mgdl``."""
+    from apsim.runs.rundir import RunDir
+
+    folders = {}
+    for metrics_on in ("plasma", "cgm"):
+        folder = arms.make_eval(tmp_path / metrics_on / "dqn", "dqn", "thesis")
+        run_dir = RunDir(folder)
+        record = run_dir.read_record()
+        scenario = dict(record.scenario, sensor={"kind": "lag", "metrics_on": metrics_on})
+        run_dir.write_record(record.model_copy(update={"scenario": scenario}))
+        rows = read_rows(folder / "bg.csv")
+        header = list(rows[0])
+        for row in rows:  # a sensor reading 25 mg/dL below plasma glucose
+            row["cgm_mgdl"] = f"{float(row['bg_mgdl']) - 25:.4f}"
+        with open(folder / "bg.csv", "w", newline="", encoding="utf-8") as handle:
+            writer = csv.DictWriter(handle, header, lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows)
+        folders[metrics_on] = folder
+    plasma = _glucose(folders["plasma"])
+    [run], _ = collect_runs([tmp_path / "plasma"])
+    assert run.glucose_column == "bg_mgdl"
+    assert_array_equal(run.bg_episodes(), plasma)
+    [run], _ = collect_runs([tmp_path / "cgm"])
+    assert run.glucose_column == "cgm_mgdl"
+    assert_allclose(run.bg_episodes(), _glucose(folders["cgm"]) - 25, atol=1e-4)

@@ -53,26 +53,33 @@ class EvaluationRun:
     """Each episode's patient (``episodes.csv``'s ``patient`` column; None in older runs)."""
     bg_kept: np.ndarray | None = None
     """The episodes ``bg.csv`` holds when the evaluation kept only some (``--bg-episodes``)."""
+    glucose_column: str = "bg_mgdl"
+    """The ``bg.csv`` column the run's metrics were computed on: ``cgm_mgdl`` when its
+    scenario has ``sensor.metrics_on: cgm`` (SPEC §2), else plasma glucose ``bg_mgdl``."""
 
     def bg_episodes(self) -> np.ndarray:
-        """Plasma glucose [mg/dL] per episode and minute, (episodes, minutes), from bg.csv.
+        """The glucose its metrics use [mg/dL] per episode and minute, (episodes, minutes),
+        from bg.csv: plasma glucose, or the sensor's reading under ``metrics_on: cgm``, so
+        that the figures show the trace the tables were computed on.
 
-        Only the columns ``episode``, ``minute`` and ``bg_mgdl`` are parsed, found by their
-        header names, so the other columns may be anything: round 2 appends ``guarded``
-        (0/1) and ``patient`` (a name, text) to the round-1 columns (SPEC §7). The file must
-        hold every minute of every episode its record names (with ``--bg-episodes``, of the
-        episodes it kept); anything else (a truncated or foreign file) is an InputError naming it.
+        Only the columns ``episode``, ``minute`` and :attr:`glucose_column` are parsed, found
+        by their header names, so the other columns may be anything: round 2 appends
+        ``guarded`` (0/1) and ``patient`` (a name, text) to the round-1 columns (SPEC §7). The
+        file must hold every minute of every episode its record names (with
+        ``--bg-episodes``, of the episodes it kept); anything else (a truncated or foreign
+        file) is an InputError naming it.
         """
         path = self.path / RunDir.BG
         kept = np.arange(len(self.episodes["episode"])) if self.bg_kept is None else self.bg_kept
         n = kept.size
+        columns = ("episode", "minute", self.glucose_column)
         try:
             with open(path, encoding="utf-8") as handle:
                 header = handle.readline().strip().split(",")
-                if not {"episode", "minute", "bg_mgdl"} <= set(header):
-                    raise InputError(f"{path}: missing column(s) episode, minute or bg_mgdl")
+                if not set(columns) <= set(header):
+                    raise InputError(f"{path}: missing column(s) {', '.join(c for c in columns if c not in header)}")
                 table = np.loadtxt(handle, delimiter=",", ndmin=2, comments=None, quotechar='"',
-                                   usecols=[header.index(c) for c in ("episode", "minute", "bg_mgdl")])
+                                   usecols=[header.index(c) for c in columns])
         except (OSError, ValueError) as err:
             raise InputError(f"{path}: unreadable or not numeric ({type(err).__name__})") from None
         if table.shape[0] != n * self.minutes:
@@ -171,6 +178,7 @@ def read_evaluation(path: Path, record: EvaluationRecord | None = None) -> Evalu
         scenario_name=scenario.name,
         scenario_settings=_settings(scenario),
         selection=is_selection_dir(path, scenario.name),
+        glucose_column="cgm_mgdl" if scenario.sensor.metrics_on == "cgm" else "bg_mgdl",
     )
 
 
