@@ -681,3 +681,31 @@ def test_resume_with_other_settings_is_refused(capsys, tmp_path):
                               "--seed", "2", "--out", "C", "--resume")
     [line] = assert_failed(code, out, err)
     assert "cannot resume" in line and "seed" in line
+
+
+def test_resume_with_another_evaluation_interval_is_refused(capsys, tmp_path):
+    """eval_curve.csv holds one row per evaluation step: a resume with another
+    --eval-every would mix two spacings in it, so it is refused before any work, and the
+    same interval resumes."""
+    spec = collect_algorithms(make_plugin_manager(autoload=False)).get("dqn")
+
+    def interrupt(steps, episodes, recent_return):
+        if steps >= 60:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_run(spec, spec.make_config(), load_scenario(None), steps=120, seed=1, out=tmp_path / "C",
+                  checkpoint_every=50, progress=interrupt, eval_every=40)
+    before = (tmp_path / "C" / "config.json").read_bytes()
+    common = ["train", "--algo", "dqn", "--steps", "120", "--checkpoint-every", "50", "--seed", "1", "--out", "C",
+              "--resume"]
+    for other in ([], ["--eval-every", "30"], ["--eval-every", "0"]):
+        code, out, err = run_main(capsys, *common, *other)
+        [line] = assert_failed(code, out, err)
+        assert "another evaluation interval" in line and "--eval-every 40" in line
+        assert (tmp_path / "C" / "config.json").read_bytes() == before
+    code, out, err = run_main(capsys, *common, "--eval-every", "40")
+    assert code == 0, err
+    header, rows = read_rows(tmp_path / "C" / "eval_curve.csv")
+    steps = sorted({int(row["step"]) for row in rows})
+    assert steps == [40, 80, 120]

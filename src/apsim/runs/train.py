@@ -128,7 +128,11 @@ def train_group(
                                plugin_versions=plugin_versions, eval_every=eval_every) for seed in seeds]
     if resume:
         for run, record in zip(runs, records, strict=True):
-            run.check_resumable(record)
+            started = run.check_resumable(record)
+            if started.eval_every != record.eval_every:  # else eval_curve.csv would mix two spacings
+                interval = "--eval-every 0" if started.eval_every is None else f"--eval-every {started.eval_every}"
+                raise InputError(f"{run.path}: cannot resume with another evaluation interval; the run was "
+                                 f"started with {interval}, resume it with the same")
     for run in runs:
         run.prepare(resume=resume, overwrite=overwrite, hint=TRAIN_OPTIONS_HINT)
     with contextlib.ExitStack() as locks:
