@@ -20,7 +20,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
 #: Bottom to top, in the order data flows. Units on one line share a layer.
 LAYERS: list[tuple[str, ...]] = [
     ("errors",),
-    ("inputs", "resources"),
+    ("inputs", "resources", "documents"),
     ("sim",),
     ("cohort",),
     ("scenario",),

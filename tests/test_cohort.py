@@ -360,3 +360,18 @@ def test_a_sampled_patient_matches_the_solve_ivp_reference_over_36h():
     ref = reference_bg(y0[:, 0], carbs, insulin, {name: float(getattr(p, name)[0]) for name in PARAMETER_NAMES})
     assert ref.max() - ref.min() > 40.0  # a real excursion
     assert np.max(np.abs(bg - ref)) < 0.1
+
+
+def test_a_cohort_file_is_parsed_with_the_document_limits(tmp_path, small):
+    """Cohort files go through the scenario files' YAML limits (apsim.documents): a key given
+    twice is an error naming it, not a silent last-value-wins, and an alias bomb is refused
+    before it expands."""
+    _, text = small
+    duplicated = text.replace("variant: hovorka2004\n", "variant: hovorka2004\nvariant: cambridge\n", 1)
+    assert duplicated != text
+    [line] = problems(duplicated, tmp_path)
+    assert "duplicate key 'variant'" in line
+    bomb = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+        f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 10)}]\n" for i in range(8))
+    [line] = problems(bomb, tmp_path)
+    assert "aliases expanded" in line

@@ -24,7 +24,7 @@ from apsim.errors import InputError
 from apsim.experiments.models import load_experiment
 from apsim.scenario import Scenario, load_scenario, read_mapping
 from apsim.scenario.bounds import BOUNDS
-from apsim.scenario.parsing import MAX_ALIASES, MAX_DEPTH, MAX_NODES
+from apsim.documents import MAX_ALIASES, MAX_DEPTH, MAX_NODES
 from apsim.scenario.patients import expand_names
 from apsim.sim import PARAMETER_NAMES
 from helpers import run_apsim

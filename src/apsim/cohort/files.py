@@ -45,6 +45,7 @@ import numpy as np
 import yaml
 
 from apsim.cohort.calibration import calibrate, has_steady_state
+from apsim.documents import DocumentError, parse_yaml
 from apsim.errors import InputError
 from apsim.inputs import read_small_file
 from apsim.sim.model import VARIANTS
@@ -335,7 +336,9 @@ def load_cohort(path: str | Path) -> Cohort:
     path = Path(path)
     text = read_small_file(path)
     try:
-        data = yaml.safe_load(text.decode("utf-8"))
+        data = parse_yaml(text.decode("utf-8"))
+    except DocumentError as err:  # an alias bomb, a too-deep document, a key given twice
+        raise InputError(f"{path}: {err}") from None
     except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as err:
         reason = " ".join(str(err).split()) or type(err).__name__
         raise InputError(f"{path}: not readable as YAML ({reason})") from None

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ValidationError
 from apsim.errors import InputError, validation_problems
 from apsim.inputs import read_small_file
 from apsim.scenario.models import Scenario
-from apsim.scenario.parsing import DocumentError, parse_toml, parse_yaml
+from apsim.documents import DocumentError, parse_toml, parse_yaml
 
 DEFAULT_SCENARIO = "default"
 _Model = TypeVar("_Model", bound=BaseModel)
@@ -31,7 +31,7 @@ def read_mapping(path: Path) -> dict[str, Any]:
     The file must be a regular file of at most 1 MiB (:func:`apsim.inputs.read_small_file`),
     so a FIFO, a device or a huge file is refused before it is read. YAML is read with
     ``yaml.safe_load``'s semantics, so tags that would build Python objects are errors, and
-    with the limits of :mod:`apsim.scenario.parsing`: aliases, depth, duplicate keys.
+    with the limits of :mod:`apsim.documents`: aliases, depth, duplicate keys.
     """
     path = Path(path)
     raw = read_small_file(path)

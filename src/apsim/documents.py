@@ -1,4 +1,4 @@
-"""Parsing scenario and experiment text (YAML or TOML) into plain data, with limits.
+"""Parsing user documents (scenario, experiment and cohort files, YAML or TOML) into plain data, with limits.
 
 YAML is read with ``yaml.safe_load``'s semantics (no tags that build Python objects, merge
 keys ``<<`` allowed), plus three limits that a scenario or experiment file never comes near:
