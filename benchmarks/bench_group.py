@@ -5,11 +5,13 @@ stacked ``GroupLearner`` with K = 1 and K = K_max members (default 3), with SPEC
 128; for the group also the cost per member, each as a ratio to the reference (the last
 column is the cost of K seeds trained together relative to K separate runs).
 
-The last two columns are the floor of the K-member update: the matrix products alone
-(every ``bmm``/``baddbmm`` one update of the group makes, captured with their shapes and
-strides and replayed on their own, each still paying PyTorch's per-call cost), in ms and as
-a share of the whole update. What is not in them is elementwise work, reductions, the C51
-projection, noise, Adam, sampling and PyTorch's per-operation overhead.
+Then the floor of the K-member update: the matrix products alone (every ``bmm``/``baddbmm``
+one update of the group makes, captured with their shapes and strides and replayed on their
+own, each still paying PyTorch's per-call cost), in ms and as a share of the whole update;
+the number of its other operator calls (elementwise work, reductions, the C51 projection,
+noise, Adam; views not counted); and the eager-mode floor, the products plus that many calls
+at the cost of one almost empty PyTorch call measured in the same run. A last row sums the
+presets: one lockstep step of all their groups.
 
 All learners sample from buffers filled with the same transitions of the real environment
 (random actions). Each configuration is timed ``--repeats`` times, interleaved with the
@@ -121,6 +123,41 @@ def products_of(update: Callable[[], None]) -> Callable[[], None]:
     return run
 
 
+class _CountCalls(TorchDispatchMode):
+    """Counts the operator calls that do work, neither a matrix product nor a view."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func not in _PRODUCTS and not func.is_view:
+            self.calls += 1
+        return func(*args, **(kwargs or {}))
+
+
+def calls_of(update: Callable[[], None]) -> int:
+    """Operator calls of one ``update()`` other than matrix products and views."""
+    counter = _CountCalls()
+    with counter:
+        update()
+    return counter.calls
+
+
+def smallest_call_ms(repeats: int) -> float:
+    """The cost of one PyTorch call that does almost nothing (an out-of-place add on 16
+    floats: dispatch and one small allocation), fastest of ``repeats``: what every call of
+    an update pays at least."""
+    x = torch.zeros(16)
+    best = float("inf")
+    for _ in range(repeats):
+        started = time.perf_counter()
+        for _ in range(1000):
+            x.add(1.0)
+        best = min(best, (time.perf_counter() - started))
+    return best  # ms per call: seconds per 1000 calls
+
+
 def measure(name: str, members: int, data: Transitions, updates: int, repeats: int) -> dict[str, float]:
     """Fastest ms per update of the reference agent and of groups of 1 and ``members``."""
     scenario = default_scenario()
@@ -138,12 +175,14 @@ def measure(name: str, members: int, data: Transitions, updates: int, repeats: i
         runs[f"K={k}"] = timer(group.update, updates)
         if k == members:
             runs["products"] = timer(products_of(group.update), updates)
+            calls = calls_of(group.update)
     for run in runs.values():  # warm up
         run()
     best = {key: float("inf") for key in runs}
     for _ in range(repeats):
         for key, run in runs.items():
             best[key] = min(best[key], run())
+    best["calls"] = calls
     return best
 
 
@@ -158,16 +197,31 @@ def main() -> None:
     configure_torch(1)
     data = collect(args.transitions)
     K = args.members
+    call_ms = smallest_call_ms(args.repeats)
     print(f"ms per update, batch 128, 1 torch thread, fastest of {args.repeats} × {args.updates} updates\n")
     print(f"{'preset':<13} {'agent':>7} {'K=1':>7} {'÷agent':>7} {f'K={K}':>7} {'/member':>8} {'÷agent':>7}"
-          f" {'products':>9} {'share':>6}")
+          f" {'products':>9} {'share':>6} {'calls':>6} {'floor':>7} {'share':>6}")
+    total = {"update": 0.0, "products": 0.0, "floor": 0.0, "calls": 0}
     for name in args.presets:
         ms = measure(name, K, data, args.updates, args.repeats)
-        agent, one, many, products = ms["agent"], ms["K=1"], ms[f"K={K}"], ms["products"]
+        agent, one, many, products, calls = ms["agent"], ms["K=1"], ms[f"K={K}"], ms["products"], int(ms["calls"])
+        floor = products + calls * call_ms
         print(
             f"{name:<13} {agent:7.2f} {one:7.2f} {one / agent:7.2f} {many:7.2f} {many / K:8.2f} {many / K / agent:7.2f}"
-            f" {products:9.2f} {products / many:6.0%}"
+            f" {products:9.2f} {products / many:6.0%} {calls:6d} {floor:7.2f} {floor / many:6.0%}"
         )
+        total["update"] += many
+        total["products"] += products
+        total["floor"] += floor
+        total["calls"] += calls
+    print(f"\n{'sum':<13} {'':>7} {'':>7} {'':>7} {total['update']:7.2f} {'':>8} {'':>7} {total['products']:9.2f}"
+          f" {total['products'] / total['update']:6.0%} {total['calls']:6d} {total['floor']:7.2f}"
+          f" {total['floor'] / total['update']:6.0%}")
+    print(f"\nproducts: the update's bmm/baddbmm calls replayed alone. calls: its other operator calls"
+          f" (views not counted).\nfloor: products + calls × {call_ms * 1e3:.2f} µs, the cost of one almost empty"
+          f" PyTorch call measured in this run: the least an update written with these calls can cost in eager"
+          f" mode.\nThe sum is one lockstep step of every listed preset's K-member group (experiment 1: all"
+          f" eight), so 1e5 steps cost at least 1e5 × that sum, spread over the cores.")
 
 
 if __name__ == "__main__":
