@@ -360,3 +360,37 @@ def test_vector_env_state_round_trip():
         for x, y, z in zip(a, b, c):
             np.testing.assert_array_equal(x, y)
             np.testing.assert_array_equal(x, z)
+
+
+# A patient at several bounds at once whose integration diverges within 3 control steps
+# (found among 230 valid random bound corners, 8 of which diverge): high EGP0 with low V_I
+# and k_e (high plasma insulin), a high S_ID, fast k12 and k_a2.
+DIVERGING = {"A_G": 1.2, "k12": 0.6, "k_a1": 3e-4, "k_a2": 0.7, "k_a3": 0.002, "k_e": 0.04, "tau_D": 10.0,
+             "tau_S": 200.0, "S_IT": 1e-4, "S_ID": 0.006, "S_IE": 1e-3, "V_G": 0.08 * 70, "V_I": 0.06 * 70}
+
+
+def diverging_scenario():
+    from apsim.scenario.bounds import BOUNDS
+
+    egp0, f01 = BOUNDS["patient.params.EGP0"], BOUNDS["patient.params.F01"]
+    scale = 70 if getattr(egp0, "per_kg", False) else 1
+    params = dict(DIVERGING, EGP0=egp0.high * scale, F01=f01.low * (70 if getattr(f01, "per_kg", False) else 1))
+    return scenario_with(patient__params=params)
+
+
+def test_a_diverging_integration_is_refused_with_the_patient_named():
+    """Glucose of NaN or ±1e35 mg/dL never reaches a reward, an observation or a metric: the
+    step that diverges raises one readable InputError; an ordinary patient passes."""
+    env = T1DVectorEnv(num_envs=1, scenario=diverging_scenario(), mode="eval")
+    env.reset(seed=483)
+    with pytest.raises(InputError) as info, warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for _ in range(72):
+            obs, reward, *_ = env.step(np.array([1]))
+            assert np.all(np.isfinite(obs)) and np.all(np.abs(obs) < 1e4)  # nothing absurd before it
+    [line] = info.value.problems
+    assert line.startswith("patient custom-70kg: the simulation diverged at minute ") and "S_IT" in line
+    ordinary = T1DVectorEnv(num_envs=1, scenario=None, mode="eval")
+    ordinary.reset(seed=483)
+    for _ in range(72):
+        ordinary.step(np.array([2]))  # 3 b* all day: deep lows, still a plausible integration

@@ -15,6 +15,7 @@ import numpy as np
 
 from apsim.envs.guards import Guard
 from apsim.envs.observation import ObservationExtras
+from apsim.errors import InputError
 from apsim.episode import Sensor, clip_basal, meal_inputs, sample_cgm_noise, sample_meal_plan
 from apsim.episode.seeding import training_patient
 from apsim.scenario.models import Scenario
@@ -38,6 +39,12 @@ class CohortPatients:
         """The members' rows of ``names`` (each must be a member)."""
         row = {name: i for i, name in enumerate(self.names)}
         return np.array([row[name] for name in names], dtype=np.int64)
+
+
+#: Plasma glucose outside this range [mg/dL] means the integration has diverged: glucose is
+#: never negative (−1 leaves room for rounding) and the model's worst case, 36 h without
+#: insulin, stays below 1,000 mg/dL.
+PLAUSIBLE_GLUCOSE_MGDL = (-1.0, 10_000.0)
 
 
 @dataclass
@@ -180,6 +187,7 @@ class ClosedLoop:
         else:
             delivered, bg, cgm = self._guarded_step(basal, minutes, carbs, bolus)
             guarded = delivered != basal[:, None]
+        self._check_integration(bg, minutes)
         mean_rate = delivered[:, 0] if delivered.shape[1] == 1 else delivered.mean(axis=1)
         if self.extras is not None:
             self.extras.record(minutes, delivered, bolus, self.b_star)
@@ -189,6 +197,26 @@ class ClosedLoop:
         self._roll(self.cgm_history, cgm)
         self._roll(self.rate_history, mean_rate[:, None])
         return StepReadings(bg, cgm, mean_rate, guarded)
+
+    def _check_integration(self, bg: np.ndarray, minutes: np.ndarray) -> None:
+        """Refuse a diverged integration with a line naming the patient, instead of passing
+        NaN or ±1e35 mg/dL on to rewards, observations and metrics.
+
+        The simulator's fixed 1-minute RK4 step (SPEC §1) is stable while every rate of the
+        model times one minute stays small; a patient whose parameters sit at several bounds
+        at once (for example high EGP0 with low V_I and k_e, so plasma insulin is high, and a
+        high S_IT or S_ID) can push the insulin actions x1, x2 beyond that after a bolus.
+        """
+        low, high = PLAUSIBLE_GLUCOSE_MGDL
+        if bg.min() >= low and bg.max() <= high:  # NaN fails both comparisons
+            return
+        row, col = (int(i) for i in np.argwhere(~((bg >= low) & (bg <= high)))[0])
+        raise InputError(
+            f"patient {self.patient_names()[row]}: the simulation diverged at minute {int(minutes[row, col]) + 1} "
+            f"of an episode (plasma glucose {bg[row, col]:.3g} mg/dL): its parameters are beyond what the "
+            "1-minute integration step can follow; move the extreme ones (S_IT, S_ID, V_I, k_e, EGP0) toward "
+            "their priors"
+        )
 
     def _guarded_step(self, basal, minutes, carbs, bolus):
         """One control step minute by minute, the guard setting each minute's rate from the
