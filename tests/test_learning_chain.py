@@ -170,3 +170,26 @@ def test_learned_values_match_the_closed_form(combo):
     expected = expected_q(n_step)
     np.testing.assert_allclose(q, expected, atol=TOLERANCE, rtol=0)
     np.testing.assert_array_equal(agent.act(states, explore=False), REWARDS.argmax(axis=1))
+
+
+@pytest.mark.parametrize("combo", [(False, 1, False, False), (True, 3, True, True)],
+                         ids=["max-n1-scalar-uniform", "double-n3-c51-per"])
+def test_seeds_trained_together_learn_the_closed_form(combo):
+    """What ``apsim train --seeds`` runs: the stacked GroupLearner, two members of different
+    seeds in lockstep, each on its own one-env chain, reaches the same fixed point (no
+    switch, and every switch at once)."""
+    from apsim.agents.group import GroupLearner, train_group
+
+    double, n_step, distributional, prioritized = combo
+    config = DQNFamilyConfig(
+        double=double, n_step=n_step, distributional=distributional, prioritized=prioritized, **CONFIG
+    )
+    group = GroupLearner(N_STATES, N_ACTIONS, config, [0, 1], total_steps=STEPS)
+    results = train_group(group, [ChainVectorEnv(num_envs=1), ChainVectorEnv(num_envs=1)], STEPS, seeds=[0, 1])
+    assert [r.episodes for r in results] == [0, 0] and all(r.updates > 1000 for r in results)
+
+    states = np.broadcast_to(np.eye(N_STATES, dtype=np.float32), (2, N_STATES, N_STATES))
+    q = group.greedy_q(states)
+    for k in range(2):
+        np.testing.assert_allclose(q[k], expected_q(n_step), atol=TOLERANCE, rtol=0, err_msg=f"member {k}")
+        np.testing.assert_array_equal(group.member_greedy_actions(k, states[k]), REWARDS.argmax(axis=1))

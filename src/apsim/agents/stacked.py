@@ -273,10 +273,11 @@ class StackedQNetwork(nn.Module):
 
     # ------------------------------------------------------------------ forward
     def pad_obs(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
-        """Observations (K, B, obs_dim) as the padded float32 tensor (K, B, in_pad)."""
-        obs_t = torch.as_tensor(np.asarray(obs, np.float32))
-        out = torch.zeros(obs_t.shape[0], obs_t.shape[1], self.in_pad)
-        out[:, :, : self.obs_dim] = obs_t
+        """Observations (K, B, obs_dim) as the padded float32 tensor (K, B, in_pad); the
+        input is only read (copied by numpy), so a read-only or broadcast array is fine."""
+        values = np.asarray(obs.detach().numpy() if isinstance(obs, torch.Tensor) else obs, np.float32)
+        out = torch.zeros(values.shape[0], values.shape[1], self.in_pad)
+        out.numpy()[:, :, : self.obs_dim] = values
         return out
 
     def effective_weights(self, noise: bool | None = None) -> Weights:
