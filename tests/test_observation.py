@@ -351,3 +351,27 @@ def test_every_iob_duration_a_scenario_accepts_builds_an_env(duration):
     except ValidationError:
         return  # rejected as input: fine
     T1DEnv(s).reset(seed=0)  # accepted: then it must work
+
+
+def test_the_dose_window_is_the_pump_record_reversed_bit_for_bit():
+    """IOB weighs the excess insulin of minutes M−1, M−2, ..., M−D (zero before the
+    episode's start). The window built by slices equals a plain element-by-element
+    reference exactly, for one and several patients, at the start, inside the first D
+    minutes, at D and after, so the IOB in every observation keeps its bits."""
+    from apsim.envs.observation import ObservationExtras
+
+    rng = np.random.default_rng(3)
+    for n in (1, 4):
+        extras = ObservationExtras(thesis_with(["iob"]), n)
+        D = extras.curve.size
+        extras.excess[:] = rng.normal(0, 50, extras.excess.shape) * (rng.random(extras.excess.shape) < 0.3)
+        for minutes in ([0] * n, [1] * n, [D - 1] * n, [D] * n, [D + 7] * n, rng.integers(0, 2160, n)):
+            minute = np.asarray(minutes, np.int64)
+            reference = np.zeros((n, D))
+            for i in range(n):
+                for age in range(1, D + 1):
+                    if minute[i] - age >= 0:
+                        reference[i, age - 1] = extras.excess[i, minute[i] - age]
+            window = extras._doses(minute)
+            assert window.tobytes() == reference.tobytes()
+            assert extras.values(minute)[:, 0].tobytes() == (reference @ extras.curve / 1000.0).tobytes()
