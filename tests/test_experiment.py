@@ -481,3 +481,13 @@ def test_bad_backend_options_exit_2(tmp_path, args, expected):
     assert code == 2
     assert problems_of(err) == [expected]
     assert not (tmp_path / "out").exists()
+
+
+def test_reused_work_is_counted_by_kind_so_the_line_fits():
+    """A job of three seeds reuses six runs; the display counts them by kind instead of
+    naming each (the names ran past the terminal's width and were cut)."""
+    from apsim.cli.experiment import reused_summary
+
+    skipped = [f"training rainbow-seed{k}" for k in range(3)] + [f"evaluation rainbow-seed{k} skip 0" for k in range(3)]
+    assert reused_summary(skipped) == "training ×3, evaluation ×3"
+    assert reused_summary(["training dqn-seed0", "selection dqn-seed0 skip 0"]) == "training, selection"

@@ -8,11 +8,22 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from apsim.cli.errors import reported_errors
 from apsim.cli.overrides import parse_assignments
 from apsim.errors import ApsimError
+
+
+def reused_summary(skipped: list[str]) -> str:
+    """What a job reused, counted by kind (``training ×3, evaluation ×3``), so that the
+    line fits a terminal whatever the number of seeds; each item of ``skipped`` starts with
+    its kind (``training dqn-seed0``, ``evaluation dqn-seed0 skip 0``)."""
+    counts: dict[str, int] = {}
+    for item in skipped:
+        kind = item.split(" ", 1)[0]
+        counts[kind] = counts.get(kind, 0) + 1
+    return ", ".join(f"{kind} ×{n}" if n > 1 else kind for kind, n in counts.items())
 
 
 class ExperimentDisplay:
@@ -21,7 +32,7 @@ class ExperimentDisplay:
     def __init__(self) -> None:
         self.progress = Progress(
             TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
-            TimeElapsedColumn(), console=Console(stderr=True),
+            TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True),
         )
         self.jobs: list = []
         self.tasks: list = []
@@ -46,7 +57,7 @@ class ExperimentDisplay:
         task = self.tasks[index]
         status = "done" if outcome.ok else "FAILED"
         if outcome.ok and outcome.skipped:
-            status += f" (reused: {', '.join(outcome.skipped)})"
+            status += f" (reused: {reused_summary(outcome.skipped)})"
         if outcome.ok and outcome.notes:
             status += f" ({'; '.join(outcome.notes)})"
         self.progress.update(task, completed=self.progress.tasks[task].total, status=status)
