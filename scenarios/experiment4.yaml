@@ -6,9 +6,11 @@
 name: experiment4
 scenario: cohort30-split.yaml
 algorithms: [basal, oracle, dqn, ddqn, dueling, dueling-ddqn, per, noisy, categorical, rainbow]
-# 3 seeds × 10 held-out patients: the per-patient rows need the episodes more than the seeds;
-# the intervals over seeds are wide, and the report says which differences they support.
-seeds: [0, 1, 2]
+# 5 seeds × 10 held-out patients (issue 25): the per-patient rows need the episodes more than
+# the seeds, and the report's intervals resample both; 5 seeds of a preset train as one group,
+# about 1.7× the wall time of 3 (docs/performance.md). Round 2 ran 3 seeds on the
+# least-squares cohort (docs/results/round2-cohort-lsq/).
+seeds: [0, 1, 2, 3, 4]
 steps: 100000
 overrides:
   all: {}

@@ -218,3 +218,23 @@ def test_an_experiment_on_a_cohort_trains_on_train_and_judges_test(tmp_path):
         rows = read_rows(tmp_path / "out" / "eval" / run / "patients.csv")
         assert [r["patient"] for r in rows] == ["p04", "p05"]
     assert (tmp_path / "out" / "report" / "index.md").is_file()
+
+
+def test_round2_experiment4_keeps_its_frozen_scenario_and_every_training():
+    """docs/results/round2-cohort-lsq: its experiment file and frozen scenario (round 2's
+    least-squares cohort inline) match every committed training record, so rerunning it
+    re-evaluates the models and rebuilds the report without retraining any."""
+    from apsim.experiments.models import load_experiment
+    from apsim.experiments.runner import plan_jobs
+    from apsim.plugins import collect_algorithms, make_plugin_manager
+    from apsim.runs.rundir import RunDir
+
+    root = ROOT / "docs" / "results" / "round2-cohort-lsq"
+    experiment, scenario = load_experiment(root / "experiment.yaml")
+    assert scenario.patients.members and scenario.patients.members[0].carb_ratio_g_per_U == pytest.approx(9.5684, abs=1e-4)
+    jobs = plan_jobs(experiment, scenario, collect_algorithms(make_plugin_manager(autoload=False)), root)
+    trainings = [run for job in jobs for run in job.runs if run.learning]
+    assert len(trainings) == 24
+    for run in trainings:
+        assert RunDir(run.train_dir).status() == "complete", run.train_dir
+        assert (run.train_dir / "model.pt").is_file()
