@@ -106,10 +106,9 @@ def test_a_fixed_seed_gives_the_same_days_and_days_differ():
 def test_drawn_days_follow_their_distributions():
     s = realistic()
     drawn = plans(s, 600)
-    day1 = [p for p in drawn]
     counts = np.zeros(6)
     snack_announced = []
-    for p in day1:
+    for p in drawn:
         minute_of_day = p.minutes[p.minutes < MINUTES_PER_DAY]
         carbs = p.carbs_g[p.minutes < MINUTES_PER_DAY]
         announced = p.announced[p.minutes < MINUTES_PER_DAY]
@@ -123,7 +122,7 @@ def test_drawn_days_follow_their_distributions():
                 snack_announced += list(announced[mine])
     # The windows of the main meals hold only that main meal: its eaten share is its prob.
     for i in (0, 2, 4):
-        assert abs(counts[i] / len(day1) - 0.95) < 0.03, (i, counts[i])
+        assert abs(counts[i] / len(drawn) - 0.95) < 0.03, (i, counts[i])
     assert abs(np.mean(snack_announced) - 0.5) < 0.1
     everything = np.concatenate([p.carbs_g for p in drawn])
     assert everything.min() >= 0 and everything.max() <= 80 + 40
