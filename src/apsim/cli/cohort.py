@@ -1,4 +1,4 @@
-"""``apsim cohort sample|show``: virtual patient cohorts (docs/cohort.md)."""
+"""``apsim cohort sample|simglucose|show``: virtual patient cohorts (docs/cohort.md, docs/uva-padova.md)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from apsim.artifacts.io import check_replaceable, write_text
 from apsim.cli.errors import reported_errors
 from apsim.cli.paths import missing_parent, note_created
 from apsim.cohort import PRIORS_SOURCE, RULES, Cohort, cohort_text, load_cohort, sample_cohort
+from apsim.cohort.simglucose import simglucose_cohort, simglucose_cohort_text
 from apsim.errors import InputError
 from apsim.scenario import default_scenario
 
@@ -40,6 +41,16 @@ def population_line(cohort: Cohort) -> str:
     )
 
 
+def _check_out(out: Path, overwrite: bool) -> None:
+    """An InputError unless ``out`` may be written: a YAML file name, not a directory, device or
+    FIFO (even with ``--overwrite``), and not an existing file without ``--overwrite``."""
+    check_replaceable(out)
+    if out.suffix.lower() not in (".yaml", ".yml"):
+        raise InputError(f"--out {out}: cohort files are YAML; name it .yaml or .yml")
+    if out.exists() and not overwrite:
+        raise InputError(f"--out: {out} exists; pass --overwrite to replace it")
+
+
 def add_commands(app: typer.Typer, ctx) -> None:
     group = typer.Typer(help="Sample and check virtual patient cohorts.", no_args_is_help=True)
     app.add_typer(group, name="cohort")
@@ -56,11 +67,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
     ) -> None:
         """Sample SIZE virtual adults from the priors, calibrate each, and write the cohort file."""
         with reported_errors():
-            check_replaceable(out)  # never a directory, device or FIFO, even with --overwrite
-            if out.suffix.lower() not in (".yaml", ".yml"):
-                raise InputError(f"--out {out}: cohort files are YAML; name it .yaml or .yml")
-            if out.exists() and not overwrite:
-                raise InputError(f"--out: {out} exists; pass --overwrite to replace it")
+            _check_out(out, overwrite)
             if rule not in RULES:
                 raise InputError(f"--rule: {rule!r} is not a calibration rule ({', '.join(RULES)})")
             created = missing_parent(out)
@@ -69,6 +76,20 @@ def add_commands(app: typer.Typer, ctx) -> None:
             note_created(created)
             print(f"wrote {out}", file=sys.stderr)
             print(population_line(cohort))
+
+    @group.command("simglucose")
+    def simglucose(
+        out: Path = typer.Option(..., "--out", help="The cohort file to write (YAML: .yaml or .yml)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing file."),
+    ) -> None:
+        """Write simglucose 0.2.11's 30 patients as a uva-padova cohort file (scenarios/simglucose30.yaml)."""
+        with reported_errors():
+            _check_out(out, overwrite)
+            created = missing_parent(out)
+            write_text(out, simglucose_cohort_text())
+            note_created(created)
+            print(f"wrote {out}", file=sys.stderr)
+            print(population_line(simglucose_cohort()))
 
     @group.command("show")
     def show(file: Path = typer.Argument(..., help="A cohort file.")) -> None:

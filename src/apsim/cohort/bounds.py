@@ -36,6 +36,17 @@ priors' parameterisation to the simulator's:
   k_a2 0.011-0.27, k_a3 0.0050-0.12, S_IT 3.6e-4-8.9e-3, S_ID 1.0e-4-2.5e-3,
   S_IE 3.8e-3-0.094; k_e (σ 0.2) 0.063-0.31.
 
+UVA/Padova parameters (:data:`PARAMETERS` ``["uva-padova"]``, names and units of
+:data:`apsim.sim.uva_padova.PARAMETER_UNITS`, masses per kg as in the model) must admit every
+one of simglucose 0.2.11's 30 patients (``vpatient_params.csv``, shipped in
+``apsim/sim/uva_padova/data``; ``tests/test_simglucose_cohort.py`` checks them against this
+table). Each range is the 30 patients' min/2 to 2·max, rounded outward to one significant
+digit, so a patient as far again outside simglucose's population as its extremes are apart
+still loads; each reason quotes the 30 patients' range. Exceptions: the fractions b, d and f
+stay below 1 (the model's gastric switch and absorption need a fraction), and the body weight
+BW has the weight's own range (:data:`WEIGHT_KG`). Four parameters are the same for all 30
+(f 0.9, Fsnc 1, ke1 0.0005, ke2 339); their ranges are ×/÷ 2 around that value.
+
 A new model family adds its parameters' entries under its name in :data:`PARAMETERS`.
 """
 
@@ -74,6 +85,12 @@ WEIGHT_KG = Bound(20, 250, "kg", "body weight of a child to a very heavy adult")
 #: A patient's carb ratio [g/U], calibrated or given.
 CARB_RATIO_G_PER_U = Bound(2, 150, "g/U", "ratios of insulin-resistant adults to small children")
 
+#: A patient's correction factor [mg/dL per U], as a cohort of published patients may record it
+#: (simglucose's Quest.csv: 7.6-42.7); apsim gives no correction boluses.
+CORRECTION_FACTOR_MGDL_PER_U = Bound(
+    1, 500, "mg/dL/U", "glucose fall per unit, from insulin-resistant adults (under 10) to small children (hundreds)"
+)
+
 #: A cohort member's optimal basal rate b* [mU/min] (recomputed from its parameters).
 B_STAR_MU_MIN = Bound(
     0.4, 100, "mU/min", "0.024-6 U/h: from the smallest basal step of insulin pumps (0.025 U/h) to almost three "
@@ -102,6 +119,45 @@ PARAMETERS: dict[str, dict[str, Bound]] = {
         ),
         "V_G": Bound(0.08, 0.4, "L/kg", "glucose volume per kg; prior 0.16, ±4σ 0.131-0.195", per_kg=True),
         "V_I": Bound(0.06, 0.3, "L/kg", "insulin volume per kg; prior 0.12, ±4σ 0.098-0.147", per_kg=True),
+    },
+    "uva-padova": {
+        "BW": Bound(20, 250, "kg", "body weight (as weight_kg); simglucose's 30 patients 23.7-111"),
+        "Gb": Bound(60, 400, "mg/dL", "basal plasma glucose; simglucose's 30 patients 133-153"),
+        "kmax": Bound(0.006, 0.2, "1/min", "fastest gastric emptying; simglucose's 30 patients 0.0131-0.0687"),
+        "kmin": Bound(0.001, 0.06, "1/min", "slowest gastric emptying; simglucose's 30 patients 0.00284-0.0253"),
+        "b": Bound(0.2, 0.999, "-", "gastric switch, a fraction below 1; simglucose's 30 patients 0.564-0.988"),
+        "d": Bound(0.04, 0.7, "-", "gastric switch, a fraction; simglucose's 30 patients 0.0895-0.337"),
+        "kabs": Bound(0.01, 3, "1/min", "intestinal absorption; simglucose's 30 patients 0.0214-1.23"),
+        "f": Bound(0.4, 0.999, "-", "fraction of absorption appearing in plasma; simglucose's 30 patients all 0.9"),
+        "Vg": Bound(0.7, 5, "dL/kg", "glucose volume; simglucose's 30 patients 1.57-2.24"),
+        "k1": Bound(0.01, 0.3, "1/min", "plasma to tissue glucose; simglucose's 30 patients 0.0336-0.107"),
+        "k2": Bound(0.02, 0.6, "1/min", "tissue to plasma glucose; simglucose's 30 patients 0.0495-0.286"),
+        "Fsnc": Bound(0.5, 2, "mg/kg/min", "insulin-independent utilisation; simglucose's 30 patients all 1"),
+        "ke1": Bound(0.0002, 0.001, "1/min", "renal excretion rate; simglucose's 30 patients all 0.0005"),
+        "ke2": Bound(100, 700, "mg/kg", "renal threshold; simglucose's 30 patients all 339"),
+        "kp1": Bound(1, 30, "mg/kg/min", "production at zero glucose and insulin; simglucose's 30 patients 3.56-11.5"),
+        "kp2": Bound(0.0009, 0.05, "1/min", "liver glucose effectiveness; simglucose's 30 patients 0.00199-0.0233"),
+        "kp3": Bound(0.002, 0.06, "(mg/kg/min) per (pmol/L)", "hepatic insulin action; simglucose's 30 patients "
+                     "0.00455-0.0261"),
+        "Vm0": Bound(1, 30, "mg/kg/min", "utilisation at basal insulin; simglucose's 30 patients 2.12-14.2"),
+        "Vmx": Bound(0.008, 0.4, "(mg/kg/min) per (pmol/L)", "peripheral insulin action; simglucose's 30 patients "
+                     "0.0168-0.152"),
+        "Km0": Bound(90, 600, "mg/kg", "utilisation's Michaelis-Menten constant; simglucose's 30 patients 186-279"),
+        "Vi": Bound(0.01, 0.2, "L/kg", "insulin volume; simglucose's 30 patients 0.0344-0.0795"),
+        "m1": Bound(0.05, 0.9, "1/min", "liver to plasma insulin; simglucose's 30 patients 0.110-0.450"),
+        "m2": Bound(0.06, 0.9, "1/min", "plasma to liver insulin; simglucose's 30 patients 0.125-0.415"),
+        "m4": Bound(0.02, 0.4, "1/min", "peripheral insulin degradation; simglucose's 30 patients 0.0501-0.166"),
+        "m30": Bound(0.08, 2, "1/min", "hepatic insulin degradation; simglucose's 30 patients 0.164-0.674"),
+        "p2u": Bound(0.008, 0.2, "1/min", "rate of insulin action on utilisation; simglucose's 30 patients "
+                     "0.0168-0.0817"),
+        "Ib": Bound(40, 300, "pmol/L", "basal plasma insulin; simglucose's 30 patients 82.9-138"),
+        "ki": Bound(0.001, 0.09, "1/min", "delay of insulin action on the liver; simglucose's 30 patients "
+                    "0.00282-0.0442"),
+        "kd": Bound(0.006, 0.05, "1/min", "subcutaneous insulin transfer; simglucose's 30 patients 0.0129-0.0207"),
+        "ka1": Bound(0.0009, 0.02, "1/min", "subcutaneous absorption (first); simglucose's 30 patients 0.0019-0.0081"),
+        "ka2": Bound(0.003, 0.06, "1/min", "subcutaneous absorption (second); simglucose's 30 patients "
+                     "0.0078-0.0275"),
+        "ksc": Bound(0.02, 0.4, "1/min", "subcutaneous glucose equilibration; simglucose's 30 patients 0.0503-0.152"),
     },
 }
 

@@ -20,12 +20,20 @@ A cohort file is YAML. Format 2 (docs/cohort.md has the full schema)::
       carb_ratio_g_per_U: 13.4112
       params: {A_G: 0.8, k12: 0.0501177, ...}   # every parameter of the family in its unit, one a line
 
+A cohort of published patients (``scenarios/simglucose30.yaml``, :mod:`apsim.cohort.simglucose`)
+has no sampling record; it names its ``source`` instead (a text), and its patients may record
+their ``correction_factor_mgdl_per_U`` [mg/dL per U] (apsim gives no correction boluses; the
+factor is kept for the record and bounded by
+:data:`apsim.cohort.bounds.CORRECTION_FACTOR_MGDL_PER_U`).
+
 Format 1 (round 2's files) has no ``family``, ``calibration`` or ``accept``: its patients
 are Hovorka patients calibrated with the ``least-squares`` rule (50 g, 360 min), and it is
 still read and checked under that rule. apsim writes format 2 only.
 
-Every number has 6 significant digits and the file holds no package versions, so its bytes
-depend only on the seed, the size, the variant, the rule and apsim's formulas.
+Every number has 6 significant digits (a family's parameters may be stored exactly instead:
+:attr:`apsim.cohort.families.Family.digits`, the uva-padova family's published values) and the
+file holds no package versions, so its bytes depend only on the seed, the size, the variant,
+the rule and apsim's formulas.
 
 Loading (:func:`load_cohort`) checks the structure (one line per problem), then every patient
 through :func:`apsim.cohort.members.member_problems` (safe unique names, the bounds table, a
@@ -40,6 +48,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +57,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from apsim.cohort.bounds import CORRECTION_FACTOR_MGDL_PER_U
 from apsim.cohort.calibration import LEAST_SQUARES, SAFE_BOLUS, Rule, parse_rule, rule_record
 from apsim.cohort.families import DEFAULT_FAMILY, FAMILIES
 from apsim.cohort.members import MATCH_RTOL, NAME, U_H_PER_MU_MIN, Problem, member_problems
@@ -68,15 +78,20 @@ PATIENT_UNITS: dict[str, str] = {"weight_kg": "kg", "b_star_U_h": "U/h", "carb_r
 _REQUIRED = {1: ("format", "variant", "size", "patients"),
              2: ("format", "family", "variant", "calibration", "size", "patients")}
 _RECORD = {1: ("seed", "priors", "candidates", "redraws", "units"),  # optional: how it was sampled
-           2: ("seed", "priors", "accept", "candidates", "redraws", "units")}
+           2: ("seed", "priors", "source", "accept", "candidates", "redraws", "units")}
 _PATIENT_KEYS = ("name", "weight_kg", "b_star_U_h", "carb_ratio_g_per_U", "params")
+#: A patient's optional key (format 2), with its unit.
+CORRECTION_FACTOR = "correction_factor_mgdl_per_U"
+CORRECTION_FACTOR_UNIT = "mg/dL/U"
 #: Keys of the acceptance windows a sampled file records, each [low, high] in its patient unit.
 ACCEPT_KEYS = ("b_star_U_h", "carb_ratio_g_per_U")
 
 
-def units(family: str = DEFAULT_FAMILY) -> dict[str, str]:
-    """The unit of every number of a patient of ``family``, as the file's ``units`` records them."""
-    return {**PATIENT_UNITS, **FAMILIES[family].units}
+def units(family: str = DEFAULT_FAMILY, correction_factor: bool = False) -> dict[str, str]:
+    """The unit of every number of a patient of ``family``, as the file's ``units`` records them
+    (with ``correction_factor``, that of the correction factor too)."""
+    extra = {CORRECTION_FACTOR: CORRECTION_FACTOR_UNIT} if correction_factor else {}
+    return {**PATIENT_UNITS, **extra, **FAMILIES[family].units}
 
 
 #: The units of a Hovorka patient.
@@ -98,6 +113,8 @@ class Cohort:
     ``variant`` and ``rule``. ``seed``, ``candidates``, ``redraws`` and ``accept`` (the
     acceptance windows, ``{b_star_U_h: (low, high), carb_ratio_g_per_U: (low, high)}``)
     record the sampling (None for a file that does not record them).
+    ``correction_factor_mgdl_per_U`` [mg/dL per U] is a published patient's own (None when the
+    file records none).
     """
 
     names: tuple[str, ...]
@@ -112,6 +129,7 @@ class Cohort:
     family: str = DEFAULT_FAMILY
     rule: Rule = SAFE_BOLUS
     accept: Mapping[str, tuple[float, float]] | None = field(default=None)
+    correction_factor_mgdl_per_U: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -138,16 +156,18 @@ class Cohort:
             tuple(names), self.weights_kg[rows], self.params.take(rows), self.b_star_mU_min[rows],
             self.carb_ratio_g_per_U[rows], self.variant, self.seed, self.candidates, self.redraws,
             self.family, self.rule, self.accept,
+            None if self.correction_factor_mgdl_per_U is None else self.correction_factor_mgdl_per_U[rows],
         )
 
 
 # --- writing --------------------------------------------------------------------------------
 
 
-def _number(value: float) -> str:
-    """A float with DIGITS significant digits, spelt so that YAML 1.1 reads it as a float
-    (PyYAML needs a dot in the mantissa: 1.0e-05, not 1e-05)."""
-    text = repr(float(f"{float(value):.{DIGITS}g}"))
+def _number(value: float, digits: int | None = DIGITS) -> str:
+    """A float with ``digits`` significant digits (None: exactly, the shortest decimal that
+    reads back as the same float64), spelt so that YAML 1.1 reads it as a float (PyYAML needs
+    a dot in the mantissa: 1.0e-05, not 1e-05)."""
+    text = repr(float(value) if digits is None else float(f"{float(value):.{digits}g}"))
     mantissa, e, exponent = text.partition("e")
     return f"{mantissa}.0e{exponent}" if e and "." not in mantissa else text
 
@@ -164,14 +184,28 @@ def _flow(mapping: Mapping[str, Any]) -> str:
     return "{" + ", ".join(f"{k}: {value(v)}" for k, v in mapping.items()) + "}"
 
 
-def cohort_text(cohort: Cohort, priors: str | None = None) -> str:
-    """The cohort file's text (YAML, format 2) for ``cohort``; ``priors`` names the priors' source."""
+def cohort_text(cohort: Cohort, priors: str | None = None, source: str | None = None,
+                header: Sequence[str] | None = None) -> str:
+    """The cohort file's text (YAML, format 2) for ``cohort``; ``priors`` names the priors'
+    source, ``source`` where published patients come from, and ``header`` replaces the first
+    comment line (the command that wrote the file)."""
     fam = FAMILIES[cohort.family]
+    if fam.digits is None or not cohort.rule.computes_ratio:
+        stored = "Parameters are stored exactly" if fam.digits is None else f"Parameters have {fam.digits} digits"
+        given = "" if cohort.rule.computes_ratio else " (the carb ratio is given)"
+        text = (f"{stored}, the other numbers {DIGITS} significant digits. Loading recomputes every b* from the "
+                f"parameters under the family and the variant{given}, and refuses a relative difference beyond "
+                f"{MATCH_RTOL:g}.")
+        note = ["# " + line for line in textwrap.wrap(text, 90)]
+    else:
+        note = [
+            f"# Numbers have {DIGITS} significant digits. Loading recomputes every b* and carb ratio from",
+            "# the parameters under the family, the variant and the calibration rule, and refuses a",
+            f"# relative difference beyond {MATCH_RTOL:g}.",
+        ]
     lines = [
-        "# A virtual patient cohort of apsim (docs/cohort.md), written by `apsim cohort sample`.",
-        f"# Numbers have {DIGITS} significant digits. Loading recomputes every b* and carb ratio from",
-        "# the parameters under the family, the variant and the calibration rule, and refuses a",
-        f"# relative difference beyond {MATCH_RTOL:g}.",
+        *(header or ["# A virtual patient cohort of apsim (docs/cohort.md), written by `apsim cohort sample`."]),
+        *note,
         f"format: {FORMAT}",
         f"family: {cohort.family}",
         f"variant: {cohort.variant}",
@@ -182,6 +216,8 @@ def cohort_text(cohort: Cohort, priors: str | None = None) -> str:
     lines.append(f"size: {cohort.n}")
     if priors is not None:
         lines.append(f"priors: {json.dumps(priors)}")
+    if source is not None:
+        lines.append(f"source: {json.dumps(source)}")
     if cohort.accept is not None:
         lines.append(f"accept: {_flow(cohort.accept)}")
     if cohort.candidates is not None:
@@ -189,17 +225,19 @@ def cohort_text(cohort: Cohort, priors: str | None = None) -> str:
     if cohort.redraws is not None:
         lines.append("redraws: {" + ", ".join(f"{k}: {int(v)}" for k, v in cohort.redraws.items()) + "}")
     lines.append("units:")
-    lines += [f"  {key}: {json.dumps(unit)}" for key, unit in units(cohort.family).items()]
+    factors = cohort.correction_factor_mgdl_per_U
+    lines += [f"  {key}: {json.dumps(unit)}" for key, unit in units(cohort.family, factors is not None).items()]
     lines.append("patients:")
     for i, name in enumerate(cohort.names):
         lines += [
             f"- name: {name}",
-            f"  weight_kg: {_number(cohort.weights_kg[i])}",
+            f"  weight_kg: {_number(cohort.weights_kg[i], fam.digits)}",
             f"  b_star_U_h: {_number(cohort.b_star_U_h[i])}",
             f"  carb_ratio_g_per_U: {_number(cohort.carb_ratio_g_per_U[i])}",
+            *([f"  {CORRECTION_FACTOR}: {_number(factors[i])}"] if factors is not None else []),
             "  params:",
         ]
-        lines += [f"    {p}: {_number(getattr(cohort.params, p)[i])}" for p in fam.parameter_names]
+        lines += [f"    {p}: {_number(getattr(cohort.params, p)[i], fam.digits)}" for p in fam.parameter_names]
     return "\n".join(lines) + "\n"
 
 
@@ -240,15 +278,16 @@ def _header_problems(data: dict) -> tuple[int, list[str]]:
     for key in ("size", "seed", "candidates"):
         if key in data and not _count(data[key]):
             problems.append(f"{key}: {data[key]!r} is not a non-negative integer")
-    if "priors" in data and not isinstance(data["priors"], str):
-        problems.append("priors: not a text")
+    for key in ("priors", "source"):
+        if key in data and not isinstance(data[key], str):
+            problems.append(f"{key}: not a text")
     accept = data.get("accept", {})
     if not isinstance(accept, dict) or set(accept) - set(ACCEPT_KEYS) or not all(map(_window, accept.values())):
         problems.append(f"accept: not a mapping of {' or '.join(ACCEPT_KEYS)} to [low, high]")
     redraws = data.get("redraws", {})
     if not isinstance(redraws, dict) or not all(isinstance(k, str) and _count(v) for k, v in redraws.items()):
         problems.append("redraws: not a mapping of names to non-negative integers")
-    expected = units(family if family in FAMILIES else DEFAULT_FAMILY)
+    expected = units(family if family in FAMILIES else DEFAULT_FAMILY, correction_factor=True)
     recorded = data.get("units", expected)
     if not isinstance(recorded, dict):
         problems.append("units: not a mapping")
@@ -272,10 +311,14 @@ def _patient_problems(i: int, patient: Any) -> list[str]:
         return [f"patients[{i}]: not a mapping of {', '.join(_PATIENT_KEYS)}"]
     who = _who(i, patient)
     problems = [f"{who}: missing key {key!r}" for key in _PATIENT_KEYS if key not in patient]
-    problems += [f"{who}: unknown key {key!r}" for key in patient if key not in _PATIENT_KEYS]
-    for key in ("weight_kg", "b_star_U_h", "carb_ratio_g_per_U"):
+    problems += [f"{who}: unknown key {key!r}" for key in patient if key not in (*_PATIENT_KEYS, CORRECTION_FACTOR)]
+    for key in ("weight_kg", "b_star_U_h", "carb_ratio_g_per_U", CORRECTION_FACTOR):
         if key in patient and not _positive(patient[key]):
             problems.append(f"{who}: {key}: {patient[key]!r} is not a positive number")
+        elif key == CORRECTION_FACTOR and key in patient:
+            problem = CORRECTION_FACTOR_MGDL_PER_U.problem(patient[key])
+            if problem:
+                problems.append(f"{who}: {key}: {problem}")
     params = patient.get("params", {})
     if not isinstance(params, dict):
         return [*problems, f"{who}: params: not a mapping of parameter names to numbers"]
@@ -331,6 +374,10 @@ def parse_cohort(data: Any, source: str = "cohort") -> Cohort:
         problems.append(f"size: {data['size']} but the file lists {len(patients)} patients")
     for i, patient in enumerate(patients):
         problems += _patient_problems(i, patient)
+    with_factor = [isinstance(p, dict) and CORRECTION_FACTOR in p for p in patients]
+    if any(with_factor) and not all(with_factor):
+        problems.append(f"patients: {CORRECTION_FACTOR} is given for {sum(with_factor)} of {len(patients)} patients; "
+                        "give it for every patient or for none")
     if problems:
         raise refuse(problems)
 
@@ -361,6 +408,8 @@ def parse_cohort(data: Any, source: str = "cohort") -> Cohort:
         family=family,
         rule=rule,
         accept=None if accept is None else {k: (float(v[0]), float(v[1])) for k, v in accept.items()},
+        correction_factor_mgdl_per_U=np.array([float(p[CORRECTION_FACTOR]) for p in patients]) if all(with_factor)
+        else None,
     )
     problems = _accept_problems(cohort)
     if problems:

@@ -13,7 +13,10 @@ reported at once):
    (:data:`apsim.cohort.bounds.PARAMETERS`), the weight inside
    :data:`apsim.cohort.bounds.WEIGHT_KG`, and the stored b* and carb ratio inside
    :data:`apsim.cohort.bounds.B_STAR_MU_MIN` and :data:`apsim.cohort.bounds.CARB_RATIO_G_PER_U`;
-3. a steady state at the glucose reference (:attr:`apsim.cohort.families.Family.has_steady_state`);
+   in a family whose model has the body weight as a parameter (uva-padova's ``BW``), that
+   parameter equal to ``weight_kg`` (within :data:`MATCH_RTOL`);
+3. a steady state where the family's b* holds glucose (108 mg/dL for Hovorka, the patient's
+   basal glucose Gb for uva-padova; :attr:`apsim.cohort.families.Family.has_steady_state`);
 4. b* and the carb ratio recomputed under the cohort's rule
    (:func:`apsim.cohort.calibration.recompute`; a ``given`` ratio is kept as stored): each
    inside the same ranges (parameters inside theirs may still combine into an implausible
@@ -121,6 +124,10 @@ def member_problems(
             problem = bounds[name].problem(value, weight)
             if problem:
                 problems.append(Problem(i, ("params", name), problem))
+        body = fam.weight_parameter
+        if body in values and not heavy and abs(float(values[body]) - weight) > MATCH_RTOL * weight:
+            problems.append(Problem(i, ("params", body), f"{float(values[body]):g} kg is not the patient's weight_kg, "
+                                                         f"{weight:g} kg: in the {family} family {body} is the weight"))
         scale = U_H_PER_MU_MIN if b_star_unit == "U/h" else 1.0
         problem = B_STAR_MU_MIN.problem(float(b_star_mU_min[i]))
         if problem:
@@ -135,7 +142,7 @@ def member_problems(
         return problems, None
     columns = {name: np.array([float(params[i][name]) for i in clean]) for name in fam.parameter_names}
     steady = fam.has_steady_state(fam.parameters(columns), variant)
-    problems += [Problem(clean[k], ("params",), f"no steady state at 108 mg/dL under {variant} ({fam.no_steady_state})")
+    problems += [Problem(clean[k], ("params",), f"no steady state {fam.steady_state_at} under {variant} ({fam.no_steady_state})")
                  for k in np.flatnonzero(~steady)]
     clean = [i for i, ok in zip(clean, steady) if ok]
     if not clean:

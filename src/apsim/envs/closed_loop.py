@@ -30,7 +30,7 @@ class CohortPatients:
     def __init__(self, scenario: Scenario):
         members = scenario.patients.members
         self.names = [m.name for m in members]
-        self.sim = make_simulator(member_parameters(members), variant=scenario.model.variant)
+        self.sim = make_simulator(member_parameters(members, scenario.patients.family), variant=scenario.model.variant)
         self.carb_ratio = np.array([m.carb_ratio_g_per_U for m in members], dtype=np.float64)
         row = {name: i for i, name in enumerate(self.names)}
         self.train_rows = np.array([row[name] for name in scenario.patients.train], dtype=np.int64)

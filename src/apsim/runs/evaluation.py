@@ -216,7 +216,7 @@ def patient_rows(result: EvaluationResult) -> list[dict[str, object]]:
             member = patients.member(name)
             figures = {"weight_kg": member.weight_kg, "b_star_U_h": member.b_star_mU_min * U_H_PER_MU_MIN,
                        "carb_ratio_g_per_U": member.carb_ratio_g_per_U,
-                       **{k: member.params[k] for k in _KEY_PARAMETERS}}
+                       **{k: member.params.get(k, math.nan) for k in _KEY_PARAMETERS}}
         else:
             params = result.scenario.patient_parameters()
             weight = float(params.BW[0]) if isinstance(params, UvaPadovaParameters) else result.scenario.patient.weight_kg

@@ -697,11 +697,12 @@ class Scenario(_Strict):
         errors = []
         if self.patient != Patient():  # a record's dump holds the default patient beside a cohort
             errors.append((("patients",), "patient and patients are mutually exclusive: give one", None))
-        family = getattr(self.model, "family", self.patients.family)  # a model family beside Hovorka's
+        family = self.model.family
         if self.patients.family != family:
             errors.append((("patients", "cohort"), f"the cohort's patients follow the {self.patients.family} model "
                            f"family, the scenario runs {family}", self.patients.cohort))
-        elif self.patients.variant not in (None, self.model.variant):
+        elif family == "hovorka" and self.patients.variant not in (None, self.model.variant):
+            # model.variant names a Hovorka variant; a uva-padova cohort's variant is its family's one
             errors.append((("patients", "cohort"), f"the cohort was calibrated for model variant "
                            f"{self.patients.variant}, the scenario runs {self.model.variant}", self.patients.cohort))
         errors += [(("meals", "daily", i, "time"), f"the {meal.time} meal is scheduled after the end of the "
@@ -726,7 +727,16 @@ class Scenario(_Strict):
     def optimal_basal_mU_min(self) -> float:
         """The patient's optimal basal rate b* [mU/min] under the scenario's model (SPEC §1): at
         108 mg/dL for the Hovorka family's variant, the patient's own steady-state basal at its
-        basal glucose for ``uva-padova``."""
+        basal glucose for ``uva-padova``.
+
+        A cohort scenario's patients have their own b* (``patients.members``); for one of the
+        Hovorka family this is the default patient's (what the observation of round 3's cohort
+        runs was scaled by), and for one of the uva-padova family, which has no default
+        patient, the median b* of its training patients.
+        """
+        if self.patients is not None and self.model.family == "uva-padova":
+            train = set(self.patients.train)
+            return float(np.median([m.b_star_mU_min for m in self.patients.members if m.name in train]))
         if self.model.family == "uva-padova":
             return float(simglucose_patients([self.patient.name]).b_star_mU_min[0])
         return self.patient.optimal_basal(self.model.variant)

@@ -6,7 +6,7 @@ Like :mod:`apsim.sim`'s Hovorka model, this is pure physics, batched over patien
 """
 
 from apsim.sim.uva_padova.integrator import SIM_STATE_NAMES, UvaPadovaSimulator
-from apsim.sim.uva_padova.model import STATE_NAMES, derivatives, optimal_basal, steady_state
+from apsim.sim.uva_padova.model import STATE_NAMES, derivatives, has_steady_state, optimal_basal, steady_state
 from apsim.sim.uva_padova.params import PARAMETER_NAMES, PARAMETER_UNITS, UvaPadovaParameters
 from apsim.sim.uva_padova.patients import EQUATION_COLUMNS, UNUSED_COLUMNS, SimglucosePatients, simglucose_patients
 
@@ -21,6 +21,7 @@ __all__ = [
     "UvaPadovaParameters",
     "UvaPadovaSimulator",
     "derivatives",
+    "has_steady_state",
     "optimal_basal",
     "simglucose_patients",
     "steady_state",

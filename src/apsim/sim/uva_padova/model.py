@@ -133,9 +133,9 @@ def insulin_clearance(p: UvaPadovaParameters) -> np.ndarray:
     return p.m2 + p.m4 - p.m1 * p.m2 / (p.m1 + p.m30)
 
 
-def _steady_insulin(p: UvaPadovaParameters, Gp: np.ndarray) -> np.ndarray:
+def _steady_insulin_roots(p: UvaPadovaParameters, Gp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Plasma insulin concentration I [pmol/L] that holds plasma glucose mass ``Gp`` [mg/kg]
-    steady with no meal.
+    steady with no meal, and whether it exists, each of shape (n,) (I is NaN where not).
 
     At steady state X = I − Ib, Id = I, and with EGP > 0 the plasma equation gives
     Gt = α + β·I with α = (Fsnc + E + (k1 + kp2)·Gp − kp1)/k2 and β = kp3/k2; the tissue
@@ -156,9 +156,28 @@ def _steady_insulin(p: UvaPadovaParameters, Gp: np.ndarray) -> np.ndarray:
         roots = np.stack([(-a1 + np.sqrt(disc)) / (2.0 * a2), (-a1 - np.sqrt(disc)) / (2.0 * a2)])
     Gt = alpha + beta * roots
     valid = (disc >= 0) & (roots > 0) & (Gt > 0) & (N0 - p.kp3 * roots > 0)
-    if not np.all(valid.any(axis=0)):
+    exists = valid.any(axis=0)
+    return np.where(valid[0], roots[0], np.where(valid[1], roots[1], np.nan)), exists
+
+
+def _steady_insulin(p: UvaPadovaParameters, Gp: np.ndarray) -> np.ndarray:
+    """:func:`_steady_insulin_roots`' I [pmol/L]; ValueError when a patient has none."""
+    I, exists = _steady_insulin_roots(p, Gp)
+    if not np.all(exists):
         raise ValueError("no basal insulin holds these UVA/Padova patients' glucose steady")
-    return np.where(valid[0], roots[0], roots[1])
+    return I
+
+
+def has_steady_state(p: UvaPadovaParameters, glucose_mgdl: np.ndarray | None = None) -> np.ndarray:
+    """Which patients have a no-meal steady state at plasma glucose ``glucose_mgdl`` [mg/dL]
+    (each patient's own basal glucose Gb when None): a boolean array of shape (n,).
+
+    One exists when a positive plasma insulin holds the glucose with positive tissue glucose
+    and positive insulin-dependent uptake (:func:`_steady_insulin_roots`).
+    """
+    G = p.Gb if glucose_mgdl is None else np.broadcast_to(np.asarray(glucose_mgdl, dtype=np.float64), (p.n,))
+    with np.errstate(all="ignore"):
+        return _steady_insulin_roots(p, G * p.Vg)[1]
 
 
 def steady_state(p: UvaPadovaParameters, glucose_mgdl: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
