@@ -381,7 +381,8 @@ def test_an_edit_below_the_tolerance_passes(tmp_path, small):
 @pytest.mark.parametrize("edit, expected", [
     (lambda d: d.pop("variant"), ["missing key 'variant'"]),
     (lambda d: d.update(extra=1), ["unknown key 'extra'; a format-2 cohort file has format, family, variant, "
-                                   "calibration, size, patients, seed, priors, accept, candidates, redraws, units"]),
+                                   "calibration, size, patients, seed, priors, source, accept, candidates, redraws, "
+                                   "units"]),
     (lambda d: d["patients"][1].update(name="p00"), ["patient p00: name: duplicate name 'p00' (also member 0)"]),
     (lambda d: d["patients"][0]["params"].update(S_IT=-1.0),
      ["patient p00: params.S_IT: -1.0 is not a positive number"]),
@@ -396,7 +397,10 @@ def test_an_edit_below_the_tolerance_passes(tmp_path, small):
     (lambda d: d.update(size=5), ["size: 5 but the file lists 4 patients"]),
     (lambda d: d.update(variant="uva"), ["variant: 'uva' is not a variant of the hovorka family (hovorka2004, "
                                          "cambridge)"]),
-    (lambda d: d.update(family="uva-padova"), ["family: 'uva-padova' is not a model family (hovorka)"]),
+    (lambda d: d.update(family="uva"), ["family: 'uva' is not a model family (hovorka, uva-padova)"]),
+    (lambda d: d.update(family="uva-padova"), ["variant: 'hovorka2004' is not a variant of the uva-padova family "
+                                               "(simglucose)", "units: unknown keys " + ", ".join(
+                                                   map(repr, PARAMETER_NAMES))]),
     (lambda d: d["calibration"].update(floor_mgdl=20), ["calibration: floor_mgdl: 20 mg/dL is outside the plausible "
                                                         "range 54 to 180 mg/dL: the lowest glucose allowed after the "
                                                         "meal; 54 mg/dL is level-2 hypoglycaemia"]),

@@ -44,7 +44,9 @@ UVA = Scenario.model_validate({
 def scenario_files() -> list[Path]:
     files = [ROOT / "src" / "apsim" / "scenario" / "builtin" / f"{name}.yaml" for name in builtin_names()]
     shipped = [p for p in sorted((ROOT / "scenarios").glob("*.yaml")) if "experiment" not in p.name]
-    return files + [p for p in shipped if not p.read_text(encoding="utf-8").count("\nformat: ")]  # not cohorts
+    earlier = [p for p in shipped if "\nformat: " not in p.read_text(encoding="utf-8")  # not cohorts ...
+               and "family: uva-padova" not in p.read_text(encoding="utf-8")]  # ... nor uva-padova scenarios
+    return files + earlier
 
 
 @pytest.mark.parametrize("path", scenario_files(), ids=lambda p: p.name)

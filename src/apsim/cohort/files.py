@@ -296,7 +296,9 @@ def _header_problems(data: dict) -> tuple[int, list[str]]:
             f"units.{key}: {recorded[key]!r}; apsim cohorts store {key} in {unit}"
             for key, unit in expected.items() if key in recorded and recorded[key] != unit
         ]
-        problems += [f"units: unknown key {key!r}" for key in recorded if key not in expected]
+        unknown = [key for key in recorded if key not in expected]
+        if unknown:  # one line: a file of another family's parameters would give one per parameter
+            problems.append(f"units: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}")
     return version, problems
 
 

@@ -142,7 +142,8 @@ def member_problems(
         return problems, None
     columns = {name: np.array([float(params[i][name]) for i in clean]) for name in fam.parameter_names}
     steady = fam.has_steady_state(fam.parameters(columns), variant)
-    problems += [Problem(clean[k], ("params",), f"no steady state {fam.steady_state_at} under {variant} ({fam.no_steady_state})")
+    problems += [Problem(clean[k], ("params",),
+                         f"no steady state {fam.steady_state_at} under {variant} ({fam.no_steady_state})")
                  for k in np.flatnonzero(~steady)]
     clean = [i for i, ok in zip(clean, steady) if ok]
     if not clean:
