@@ -97,6 +97,8 @@ def _tampered(tmp_path: Path, patient: str, key: str, value: str) -> Path:
     ("adult#008", "b_star_U_h", "1.2", r"patient adult#008: b_star_U_h: 1.2 U/h does not match its parameters, "
                                        r"which give 1.14142 U/h"),
     ("adult#008", "kp1", "4.8", r"patient adult#008: b_star_U_h: 1.14142 U/h does not match its parameters"),
+    ("adult#008", "kp1", "1.0", r"patient adult#008: params: no steady state at its basal glucose Gb under "
+                                r"simglucose \(no positive basal insulin holds its basal glucose Gb\)"),
     ("child#003", "Vmx", "0.5", r"patient child#003: params.Vmx: 0.5 .* outside the plausible range"),
     ("adult#001", "BW", "100.0", r"patient adult#001: params.BW: 100 kg is not the patient's weight_kg, 102.32 kg"),
     ("adult#001", "correction_factor_mgdl_per_U", "0.1", r"patient adult#001: correction_factor_mgdl_per_U: 0.1 "
