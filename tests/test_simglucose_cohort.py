@@ -20,6 +20,7 @@ from apsim.agents.oracle import OracleConfig, OraclePolicy
 from apsim.cohort import load_cohort
 from apsim.cohort.bounds import PARAMETERS
 from apsim.cohort.simglucose import simglucose_cohort_text
+from apsim.envs.closed_loop import GLUCOSE_FLOOR_MGDL
 from apsim.runs.evaluation import evaluate_policy
 from apsim.scenario import Scenario, load_scenario
 from apsim.sim.uva_padova import UvaPadovaParameters, simglucose_patients, steady_state
@@ -177,3 +178,19 @@ def test_evaluate_and_show_on_the_adults_scenario_from_the_cli(tmp_path, adults)
                              "--episodes", "1", "--out", tmp_path / "all")
     assert code == 0, err
     assert [row["patient"] for row in read_rows(tmp_path / "all" / "patients.csv")] == ADULT_NAMES
+
+
+class _Overdose(BasalPolicy):
+    """Five times each patient's b*, all day: drives a uva-padova patient's glucose mass to zero."""
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        return 5.0 * super().act(observations)
+
+
+def test_glucose_held_at_zero_by_the_model_is_recorded_at_the_floor_and_scored(adults):
+    scenario = short_adults(adults, 720)
+    result = evaluate_policy(_Overdose(), scenario, episodes=1, seed=1000, patients=["adult#009"])
+    bg = result.trajectory["bg_mgdl"]
+    assert bg.min() == GLUCOSE_FLOOR_MGDL and (bg == GLUCOSE_FLOOR_MGDL).sum() > 60  # hours at the floor
+    metrics = result.episode_metrics()
+    assert metrics["tbr54"][0] > 10 and np.isfinite(metrics["lbgi"][0])

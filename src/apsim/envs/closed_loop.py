@@ -46,6 +46,13 @@ class CohortPatients:
 #: insulin, stays below 1,000 mg/dL.
 PLAUSIBLE_GLUCOSE_MGDL = (-1.0, 10_000.0)
 
+#: Plasma glucose is recorded, read by the sensor and scored at no less than this [mg/dL]. The
+#: uva-padova model holds its glucose mass at zero once a patient is overdosed down to it
+#: (simglucose's clamping of Gp), and its fixed step can overshoot a little below; every
+#: metric takes logarithms of glucose, so such a minute is recorded as 1 mg/dL (below 54, and
+#: below 39, the lowest reading of a sensor). The Hovorka model never comes near it.
+GLUCOSE_FLOOR_MGDL = 1.0
+
 
 @dataclass
 class StepReadings:
@@ -182,13 +189,12 @@ class ClosedLoop:
         bolus = self.bolus[self._rows, minutes]
         if self.guard is None:
             delivered = basal[:, None]
-            bg = self.sim.advance(carbs, delivered + bolus)
+            bg = self._floored(self.sim.advance(carbs, delivered + bolus), minutes)
             cgm = self.sensor.read(bg, minutes + 1, self.noise)
             guarded = np.zeros(minutes.shape, dtype=bool)
         else:
             delivered, bg, cgm = self._guarded_step(basal, minutes, carbs, bolus)
             guarded = delivered != basal[:, None]
-        self._check_integration(bg, minutes)
         mean_rate = delivered[:, 0] if delivered.shape[1] == 1 else delivered.mean(axis=1)
         if self.extras is not None:
             self.extras.record(minutes, delivered, bolus, self.b_star)
@@ -198,6 +204,12 @@ class ClosedLoop:
         self._roll(self.cgm_history, cgm)
         self._roll(self.rate_history, mean_rate[:, None])
         return StepReadings(bg, cgm, mean_rate, guarded)
+
+    def _floored(self, bg: np.ndarray, minutes: np.ndarray) -> np.ndarray:
+        """``bg`` [mg/dL] checked for a diverged integration, then at least
+        :data:`GLUCOSE_FLOOR_MGDL`."""
+        self._check_integration(bg, minutes)
+        return np.maximum(bg, GLUCOSE_FLOOR_MGDL)
 
     def _check_integration(self, bg: np.ndarray, minutes: np.ndarray) -> None:
         """Refuse a diverged integration with a line naming the patient, instead of passing
@@ -230,6 +242,7 @@ class ClosedLoop:
             minute = slice(j, j + 1)
             delivered[:, j] = clip_basal(self.guard.rate(basal), max_basal)
             self.sim.advance(carbs[:, minute], delivered[:, minute] + bolus[:, minute], out=bg[:, minute])
+            bg[:, minute] = self._floored(bg[:, minute], minutes[:, minute])
             cgm[:, minute] = self.sensor.read(bg[:, minute], minutes[:, minute] + 1, self.noise)
             self.guard.observe(cgm[:, j])
         return delivered, bg, cgm
