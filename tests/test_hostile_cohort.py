@@ -30,7 +30,7 @@ from helpers import deadline, read_rows, run_apsim
 
 DEADLINE_S = 60  # a hang guard, not a speed goal
 ROOT = Path(__file__).resolve().parents[1]
-ROUND2_RUN = ROOT / "docs" / "results" / "experiment4" / "train" / "dqn-seed0"
+ROUND2_RUN = ROOT / "docs" / "results" / "round2-cohort-lsq" / "train" / "dqn-seed0"
 
 
 @pytest.fixture(autouse=True)
