@@ -16,11 +16,10 @@ F01c + F_R of dQ1/dt.
 
 from __future__ import annotations
 
-from dataclasses import fields
-
 import numba
 import numpy as np
 
+from apsim.sim.batch import BatchedPatients
 from apsim.sim.linear import transitions
 from apsim.sim.model import (
     CAMBRIDGE,
@@ -128,7 +127,7 @@ def _advance(state, params, gut, ins, carbs, insulin, bg_out, variant):
         state[p, 8], state[p, 9] = Q1, Q2
 
 
-class Simulator:
+class Simulator(BatchedPatients):
     """A batch of Hovorka patients advanced minute by minute.
 
     ``params`` fixes the batch size n; ``variant`` names the model variant every patient
@@ -136,6 +135,8 @@ class Simulator:
     returns it) at the no-meal steady state under each patient's optimal basal rate b*
     (:attr:`b_star`, mU/min) of that variant, where plasma glucose is ``target_mgdl``.
     """
+
+    _PER_PATIENT = ("_gut", "_ins")  # transitions (and substeps) that assign() copies with the rows
 
     family = "hovorka"
 
@@ -151,30 +152,6 @@ class Simulator:
         self._param_matrix = params.as_matrix()
         self._gut, self._ins = transitions(params, 0.5)
 
-    @property
-    def n(self) -> int:
-        """Number of patients."""
-        return self._state.shape[0]
-
-    @property
-    def state(self) -> np.ndarray:
-        """The state as an (n, 10) array, columns in :data:`apsim.sim.STATE_NAMES` order."""
-        return self._state
-
-    @state.setter
-    def state(self, value: np.ndarray) -> None:
-        value = np.asarray(value, dtype=np.float64)
-        if value.shape != (self.n, N_STATES):
-            raise ValueError(f"state must have shape {(self.n, N_STATES)}")
-        self._state = np.ascontiguousarray(value).copy()
-
-    def reset(self, index: np.ndarray | None = None) -> None:
-        """Put the selected patients (all if ``index`` is None) back at their steady state."""
-        if index is None:
-            self._state[:] = self._initial
-        else:
-            self._state[index] = self._initial[index]
-
     def assign(self, index: np.ndarray, source: Simulator, rows: np.ndarray) -> None:
         """Make patients ``index`` copies of ``source``'s patients ``rows`` (same variant and
         reference): their parameters, b*, steady state and transitions. Their state is left
@@ -186,14 +163,7 @@ class Simulator:
         """
         if not isinstance(source, Simulator) or source.variant != self.variant or source.target_mgdl != self.target_mgdl:
             raise ValueError("assign() needs a source simulator of the same variant and glucose reference")
-        index, rows = np.asarray(index, dtype=np.int64), np.asarray(rows, dtype=np.int64)
-        for f in fields(self.params):
-            getattr(self.params, f.name)[index] = getattr(source.params, f.name)[rows]
-        self.b_star[index] = source.b_star[rows]
-        self._initial[index] = source._initial[rows]
-        self._param_matrix[index] = source._param_matrix[rows]
-        self._gut[index] = source._gut[rows]
-        self._ins[index] = source._ins[rows]
+        self._copy_rows(index, source, rows)
 
     def glucose_mgdl(self) -> np.ndarray:
         """Current plasma glucose G = Q1/V_G of every patient [mg/dL], shape (n,)."""

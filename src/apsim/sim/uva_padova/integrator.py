@@ -27,12 +27,11 @@ reference and against simglucose itself is measured in the tests and in ``benchm
 from __future__ import annotations
 
 import math
-from dataclasses import fields
-
 import numba
 import numpy as np
 from scipy.linalg import expm
 
+from apsim.sim.batch import BatchedPatients
 from apsim.sim.uva_padova.model import EMPTYING_SLOPE, MG_PER_G, PMOL_PER_MU, STATE_NAMES, steady_state
 from apsim.sim.uva_padova.params import PARAMETER_NAMES, UvaPadovaParameters
 
@@ -302,7 +301,7 @@ def _advance(state, params, ins, steps, carbs, insulin, bg_out, gs_out):
         state[p, 13], state[p, 14], state[p, 15] = q_start, food, last
 
 
-class UvaPadovaSimulator:
+class UvaPadovaSimulator(BatchedPatients):
     """A batch of UVA/Padova patients advanced minute by minute, with the interface of
     :class:`apsim.sim.Simulator`.
 
@@ -310,6 +309,8 @@ class UvaPadovaSimulator:
     each patient's no-meal steady state at its own basal glucose Gb, under its own
     steady-state basal rate :attr:`b_star` [mU/min] (simglucose's u2ss × BW / 6).
     """
+
+    _PER_PATIENT = ("_steps", "_ins")  # transitions (and substeps) that assign() copies with the rows
 
     family = "uva-padova"
     variant = None
@@ -323,45 +324,13 @@ class UvaPadovaSimulator:
         self._steps = substeps(params)
         self._ins = insulin_transitions(params, self._steps)
 
-    @property
-    def n(self) -> int:
-        """Number of patients."""
-        return self._state.shape[0]
-
-    @property
-    def state(self) -> np.ndarray:
-        """The state as an (n, 16) array, columns in :data:`SIM_STATE_NAMES` order."""
-        return self._state
-
-    @state.setter
-    def state(self, value: np.ndarray) -> None:
-        value = np.asarray(value, dtype=np.float64)
-        if value.shape != (self.n, N_SIM_STATES):
-            raise ValueError(f"state must have shape {(self.n, N_SIM_STATES)}")
-        self._state = np.ascontiguousarray(value).copy()
-
-    def reset(self, index: np.ndarray | None = None) -> None:
-        """Put the selected patients (all if ``index`` is None) back at their steady state,
-        with no meal under way."""
-        if index is None:
-            self._state[:] = self._initial
-        else:
-            self._state[index] = self._initial[index]
-
     def assign(self, index: np.ndarray, source: UvaPadovaSimulator, rows: np.ndarray) -> None:
         """Make patients ``index`` copies of ``source``'s patients ``rows``: their parameters,
         b*, steady state, substeps and transitions. Their state is left as it is; :meth:`reset`
         them to start at the new steady state (as :meth:`apsim.sim.Simulator.assign`)."""
         if not isinstance(source, UvaPadovaSimulator):
             raise ValueError("assign() needs a source simulator of the same model family")
-        index, rows = np.asarray(index, dtype=np.int64), np.asarray(rows, dtype=np.int64)
-        for f in fields(self.params):
-            getattr(self.params, f.name)[index] = getattr(source.params, f.name)[rows]
-        self.b_star[index] = source.b_star[rows]
-        self._initial[index] = source._initial[rows]
-        self._param_matrix[index] = source._param_matrix[rows]
-        self._steps[index] = source._steps[rows]
-        self._ins[index] = source._ins[rows]
+        self._copy_rows(index, source, rows)
 
     def glucose_mgdl(self) -> np.ndarray:
         """Current plasma glucose G = Gp/Vg of every patient [mg/dL], shape (n,)."""
