@@ -95,6 +95,8 @@ def add_commands(app: typer.Typer, ctx) -> None:
         with reported_errors():
             s = checked_scenario(load_scenario(name), ctx)
             data = s.model_dump(mode="json")
+            if data["model"]["family"] != "hovorka":
+                del data["model"]["variant"]  # a Hovorka-only field, left at its default
             if as_json:
                 print(json.dumps(data, indent=2))
             else:
