@@ -234,3 +234,31 @@ def test_the_committed_round2_experiment1_rebuilds_byte_for_byte(tmp_path):
                  figures=False)
     for table in TABLES:
         assert (tmp_path / "rebuilt" / table).read_bytes() == (COMMITTED / "report" / table).read_bytes(), table
+
+
+ROUND3 = ("experiment1", "experiment3", "experiment5", "experiment4")
+
+
+@pytest.mark.slow  # each rebuild reads hundreds of evaluations: about 25 s of CPU apiece
+@pytest.mark.parametrize("name", ROUND3)
+def test_a_committed_round3_experiment_rebuilds_its_tables_byte_for_byte(name, tmp_path):
+    """Every number of a committed round-3 report comes from the committed evaluation files:
+    planned from its experiment.json, rebuilt without figures, its tables and its stress table
+    are the committed ones, byte for byte (index.md is left out: it lists the figures and
+    the trainings of the experiment it reuses, which a report of the folder alone lacks)."""
+    from apsim.cli.report import _experiment_of
+    from apsim.plugins import collect_algorithms, collect_guards, make_plugin_manager
+
+    folder = ROOT / "docs" / "results" / name
+    if not (folder / "report" / "comparison.csv").is_file():
+        pytest.skip(f"{name} is not committed here")
+
+    class Context:  # what the CLI hands its commands: the registries
+        pm = make_plugin_manager(autoload=False)
+        algorithms, guards = collect_algorithms(pm), collect_guards(pm)
+
+    title, order, arms_, expected = _experiment_of([folder], Context)
+    build_report([folder], tmp_path / "rebuilt", title=title, order=order, scenarios=arms_, expected=expected,
+                 figures=False)
+    for table in (*(t for t in TABLES if t != "index.md"), "stress.csv", "stress.md"):
+        assert (tmp_path / "rebuilt" / table).read_bytes() == (folder / "report" / table).read_bytes(), table
