@@ -175,6 +175,8 @@ def test_evaluate_and_show_on_the_adults_scenario_from_the_cli(tmp_path, adults)
     code, out, _ = run_apsim("scenario", "show", ADULTS)
     assert code == 0 and "adult#001-adult#007" not in out and "family: uva-padova" in out
     assert "hovorka2004" not in out  # the Hovorka family's variant is not shown for another family
+    code, out, _ = run_apsim("scenario", "show", "default")
+    assert code == 0 and "model: {variant: hovorka2004}" in out  # but it is for a Hovorka model
     code, _, err = run_apsim("evaluate", "--algo", "basal", "--scenario", path, "--patients", "all",
                              "--episodes", "1", "--out", tmp_path / "all")
     assert code == 0, err

@@ -95,7 +95,7 @@ def add_commands(app: typer.Typer, ctx) -> None:
         with reported_errors():
             s = checked_scenario(load_scenario(name), ctx)
             data = s.model_dump(mode="json")
-            if data["model"]["family"] != "hovorka":
+            if data["model"].get("family", "hovorka") != "hovorka":  # a Hovorka model's dump omits its family
                 del data["model"]["variant"]  # a Hovorka-only field, left at its default
             if as_json:
                 print(json.dumps(data, indent=2))
