@@ -236,13 +236,14 @@ def test_the_committed_round2_experiment1_rebuilds_byte_for_byte(tmp_path):
         assert (tmp_path / "rebuilt" / table).read_bytes() == (COMMITTED / "report" / table).read_bytes(), table
 
 
-ROUND3 = ("experiment1", "experiment3", "experiment5", "experiment4")
+ROUND3 = ("experiment1", "experiment3", "experiment5", "experiment4", "round2-cohort-lsq")
 
 
 @pytest.mark.slow  # each rebuild reads hundreds of evaluations: about 25 s of CPU apiece
 @pytest.mark.parametrize("name", ROUND3)
 def test_a_committed_round3_experiment_rebuilds_its_tables_byte_for_byte(name, tmp_path):
-    """Every number of a committed round-3 report comes from the committed evaluation files:
+    """Every number of a committed round-3 report (and of round 2's cohort experiment, evaluated
+    again in round 3) comes from the committed evaluation files:
     planned from its experiment.json, rebuilt without figures, its tables and its stress table
     are the committed ones, byte for byte (index.md is left out: it lists the figures and
     the trainings of the experiment it reuses, which a report of the folder alone lacks)."""
@@ -260,5 +261,6 @@ def test_a_committed_round3_experiment_rebuilds_its_tables_byte_for_byte(name, t
     title, order, arms_, expected = _experiment_of([folder], Context)
     build_report([folder], tmp_path / "rebuilt", title=title, order=order, scenarios=arms_, expected=expected,
                  figures=False)
-    for table in (*(t for t in TABLES if t != "index.md"), "stress.csv", "stress.md"):
+    stress = ("stress.csv", "stress.md") if (folder / "report" / "stress.csv").is_file() else ()
+    for table in (*(t for t in TABLES if t != "index.md"), *stress):
         assert (tmp_path / "rebuilt" / table).read_bytes() == (folder / "report" / table).read_bytes(), table
