@@ -219,8 +219,9 @@ def test_a_committed_experiment_rebuilds_its_tables_byte_for_byte(leftovers, tmp
     assert {"agp.png", "mean_bg_grid.png"} <= {p.name for p in (tmp_path / "rebuilt").iterdir()}
 
 
-@pytest.mark.skipif(not (COMMITTED / "experiment.json").is_file(), reason="the committed experiment is not here")
-def test_the_committed_round2_experiment1_rebuilds_byte_for_byte(tmp_path):
+def rebuild_committed(folder: Path, out: Path) -> dict:
+    """Rebuild the committed experiment ``folder``'s report into ``out`` without figures, planned
+    from its experiment.json as `apsim report` plans it; the plan's expected records."""
     from apsim.cli.report import _experiment_of
     from apsim.plugins import collect_algorithms, collect_guards, make_plugin_manager
 
@@ -228,10 +229,15 @@ def test_the_committed_round2_experiment1_rebuilds_byte_for_byte(tmp_path):
         pm = make_plugin_manager(autoload=False)
         algorithms, guards = collect_algorithms(pm), collect_guards(pm)
 
-    name, order, arms_, expected = _experiment_of([COMMITTED], Context)
+    title, order, arms_, expected = _experiment_of([folder], Context)
+    build_report([folder], out, title=title, order=order, scenarios=arms_, expected=expected, figures=False)
+    return expected
+
+
+@pytest.mark.skipif(not (COMMITTED / "experiment.json").is_file(), reason="the committed experiment is not here")
+def test_the_committed_round2_experiment1_rebuilds_byte_for_byte(tmp_path):
+    expected = rebuild_committed(COMMITTED, tmp_path / "rebuilt")
     assert all(isinstance(r, TrainingRecord) for p, r in expected.items() if "train" in p.parts)
-    build_report([COMMITTED], tmp_path / "rebuilt", title=name, order=order, scenarios=arms_, expected=expected,
-                 figures=False)
     for table in TABLES:
         assert (tmp_path / "rebuilt" / table).read_bytes() == (COMMITTED / "report" / table).read_bytes(), table
 
@@ -247,20 +253,10 @@ def test_a_committed_round3_experiment_rebuilds_its_tables_byte_for_byte(name, t
     planned from its experiment.json, rebuilt without figures, its tables and its stress table
     are the committed ones, byte for byte (index.md is left out: it lists the figures and
     the trainings of the experiment it reuses, which a report of the folder alone lacks)."""
-    from apsim.cli.report import _experiment_of
-    from apsim.plugins import collect_algorithms, collect_guards, make_plugin_manager
-
     folder = ROOT / "docs" / "results" / name
     if not (folder / "report" / "comparison.csv").is_file():
         pytest.skip(f"{name} is not committed here")
-
-    class Context:  # what the CLI hands its commands: the registries
-        pm = make_plugin_manager(autoload=False)
-        algorithms, guards = collect_algorithms(pm), collect_guards(pm)
-
-    title, order, arms_, expected = _experiment_of([folder], Context)
-    build_report([folder], tmp_path / "rebuilt", title=title, order=order, scenarios=arms_, expected=expected,
-                 figures=False)
+    rebuild_committed(folder, tmp_path / "rebuilt")
     stress = ("stress.csv", "stress.md") if (folder / "report" / "stress.csv").is_file() else ()
     for table in (*(t for t in TABLES if t != "index.md"), *stress):
         assert (tmp_path / "rebuilt" / table).read_bytes() == (folder / "report" / table).read_bytes(), table

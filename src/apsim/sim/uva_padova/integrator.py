@@ -27,6 +27,7 @@ reference and against simglucose itself is measured in the tests and in ``benchm
 from __future__ import annotations
 
 import math
+
 import numba
 import numpy as np
 from scipy.linalg import expm
