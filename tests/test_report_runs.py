@@ -242,7 +242,7 @@ def test_the_committed_round2_experiment1_rebuilds_byte_for_byte(tmp_path):
         assert (tmp_path / "rebuilt" / table).read_bytes() == (COMMITTED / "report" / table).read_bytes(), table
 
 
-ROUND3 = ("experiment1", "experiment3", "experiment5", "experiment4", "round2-cohort-lsq")
+ROUND3 = ("experiment1", "experiment2", "experiment3", "experiment5", "experiment4", "round2-cohort-lsq")
 
 
 @pytest.mark.slow  # each rebuild reads hundreds of evaluations: about 25 s of CPU apiece
